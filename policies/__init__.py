@@ -1,0 +1,1 @@
+"""Networks, TRPO, the curriculum and the shipped base policy."""

@@ -1,0 +1,268 @@
+"""The one design record that flows from an Optuna trial to the model, trainer and Parquet.
+
+Every physical value is in SI units and the unit is in the field name (``_m``, ``_kg``,
+``_n``, ``_nm``, ``_rad_s``; angles the paper gives in degrees keep ``_deg``). The flat
+form (``"magnets.pull_force_n"``) is what TOML files, Optuna parameter names and Parquet
+columns use, so one name means one thing everywhere.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+
+OBSTACLE_KINDS = ("flat", "step", "slope")
+Obstacle = Literal["flat", "step", "slope"]
+
+
+class DesignError(ValueError):
+    """A design value outside what is physically allowed; names field, value and range."""
+
+    def __init__(self, path: str, value: Any, allowed: str) -> None:
+        self.path, self.value, self.allowed = path, value, allowed
+        super().__init__(f"design field '{path}' = {value!r} is not allowed: {allowed}")
+
+
+def _num(lo: float, hi: float, doc: str, default: float) -> Any:
+    return field(default=default, metadata={"min": lo, "max": hi, "doc": doc})
+
+
+@dataclass(frozen=True)
+class RobotDesign:
+    """One VelociRoACH; both robots of the pair share it."""
+
+    body_length_m: float = _num(0.06, 0.16, "overall length (shell)", 0.10)
+    body_width_m: float = _num(0.04, 0.10, "overall width (shell, legs inside)", 0.06)
+    body_height_m: float = _num(0.035, 0.07, "overall height, foot tip to shell top, standing", 0.045)
+    mass_kg: float = _num(0.02, 0.12, "total mass of one robot", 0.0513)
+    # Modelling choice: L0 is the hip-to-foot distance of the C leg (its diameter). The
+    # VelociRoACH C leg is about 2.5 cm across; k_leg follows from k_rel and L0.
+    leg_length_m: float = _num(0.015, 0.035, "hip-to-foot length L0 of a C leg", 0.025)
+    k_rel: float = _num(3.0, 30.0, "relative individual leg stiffness k_leg*L0/(m*g)", 9.74)
+    leg_damping_ratio: float = _num(0.3, 2.0, "damping of a leg spring, fraction of critical", 1.0)
+    motor_torque_max_nm: float = _num(0.002, 0.012, "stall torque of one side's motor at the crank", 0.007)
+    motor_speed_max_rad_s: float = _num(10.0, 120.0, "no-load crank speed of one motor", 80.0)
+
+    @property
+    def hip_height_m(self) -> float:
+        return self.leg_length_m
+
+    @property
+    def leg_stiffness_n_m(self) -> float:
+        """k_leg = k_rel * m * g / L0 (Blickhan & Full 1993), per individual leg."""
+        return self.k_rel * self.mass_kg * 9.81 / self.leg_length_m
+
+
+@dataclass(frozen=True)
+class MagnetDesign:
+    """Two magnet pairs, front robot's rear face to back robot's front face, at +-offset."""
+
+    pull_force_n: float = _num(0.0, 3.0, "pull (and break-away) force of one magnet pair", 0.5)
+    lateral_offset_m: float = _num(0.0, 0.045, "|y| of each magnet from the body's midline", 0.015)
+    height_m: float = _num(-0.02, 0.03, "z of the magnets above the hip axis", 0.005)
+    activation_range_m: float = _num(0.002, 0.08, "surface gap below which a magnet pulls", 0.03)
+
+
+@dataclass(frozen=True)
+class TetherDesign:
+    """A rope from the back robot's anchor to the front robot's anchor (body frames)."""
+
+    front_anchor_x_m: float = _num(-0.08, 0.08, "x of the anchor on the front robot", 0.03)
+    front_anchor_z_m: float = _num(-0.02, 0.05, "z of the anchor on the front robot", 0.018)
+    back_anchor_x_m: float = _num(-0.08, 0.08, "x of the anchor on the back robot", 0.03)
+    back_anchor_z_m: float = _num(-0.02, 0.05, "z of the anchor on the back robot", 0.018)
+    max_tension_n: float = _num(0.0, 3.0, "largest tension the winch can apply", 0.5)
+    length_m: float = _num(0.05, 1.0, "rope length (slack below, taut at this length)", 0.4)
+
+
+@dataclass(frozen=True)
+class ArenaDesign:
+    """Floor, obstacle and the glass channel."""
+
+    obstacle: Obstacle = field(default="step", metadata={"choices": OBSTACLE_KINDS, "doc": "obstacle kind"})
+    step_height_m: float = _num(0.005, 0.08, "height of the step", 0.05)
+    slope_angle_deg: float = _num(5.0, 60.0, "angle of the slope", 30.0)
+    slope_height_m: float = _num(0.01, 0.08, "height of the slope's flat top", 0.05)
+    obstacle_distance_m: float = _num(0.15, 2.0, "x of the obstacle's foot, front robot starts at 0", 0.5)
+    friction: float = _num(0.2, 2.0, "sliding friction of floor and obstacle", 1.0)
+    walls: bool = field(default=True, metadata={"doc": "glass channel walls on both sides"})
+    channel_width_m: float = _num(0.04, 1.0, "clear width between the glass walls", 0.20)
+    wall_friction: float = _num(0.0, 0.5, "sliding friction of the glass walls", 0.1)
+
+
+SECTIONS: dict[str, type] = {
+    "robot": RobotDesign,
+    "magnets": MagnetDesign,
+    "tether": TetherDesign,
+    "arena": ArenaDesign,
+}
+
+# Geometry the builder uses that the bounds below depend on.
+MAGNET_RADIUS_M = 0.004
+SHELL_BELOW_HIP_FRACTION = 0.4  # shell bottom sits 0.4 L0 under the hip axis
+
+
+@dataclass(frozen=True)
+class Design:
+    """A whole two-robot variant; validated on construction, so any Design is buildable."""
+
+    robot: RobotDesign = field(default_factory=RobotDesign)
+    magnets: MagnetDesign = field(default_factory=MagnetDesign)
+    tether: TetherDesign = field(default_factory=TetherDesign)
+    arena: ArenaDesign = field(default_factory=ArenaDesign)
+
+    def __post_init__(self) -> None:
+        for path in FIELD_PATHS:
+            _check(self, path)
+
+    # --- flat form ---------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {p: getattr(getattr(self, p.split(".")[0]), p.split(".")[1]) for p in FIELD_PATHS}
+
+    @classmethod
+    def from_dict(cls, flat: dict[str, Any], base: Design | None = None) -> Design:
+        """Build from flat ``section.field`` keys (or nested tables); unknown keys are refused."""
+        flat = _flatten(flat)
+        unknown = sorted(set(flat) - set(FIELD_PATHS))
+        if unknown:
+            raise DesignError(unknown[0], flat[unknown[0]], f"unknown field; known fields: {', '.join(FIELD_PATHS)}")
+        values = base.to_dict() if base is not None else {}
+        values.update(flat)
+        sections = {}
+        for name, section_cls in SECTIONS.items():
+            kwargs = {}
+            for f in dataclasses.fields(section_cls):
+                path = f"{name}.{f.name}"
+                if path in values:
+                    kwargs[f.name] = _coerce(path, f, values[path])
+            sections[name] = section_cls(**kwargs)
+        return cls(**sections)
+
+    def replace(self, **flat: Any) -> Design:
+        """A copy with flat fields changed, e.g. ``replace(**{"arena.step_height_m": 0.03})``."""
+        return Design.from_dict(flat, base=self)
+
+    def with_values(self, values: dict[str, Any]) -> Design:
+        return Design.from_dict(values, base=self)
+
+    def to_toml(self) -> str:
+        nested: dict[str, dict[str, Any]] = {}
+        for path, value in self.to_dict().items():
+            section, name = path.split(".")
+            nested.setdefault(section, {})[name] = value
+        return tomli_w.dumps(nested)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(self.to_toml())
+
+    @classmethod
+    def load(cls, path: str | Path) -> Design:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise DesignError("--design", str(p), "an existing TOML file") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise DesignError("--design", str(p), f"valid TOML ({exc})") from None
+        return cls.from_dict(data)
+
+    def digest(self) -> str:
+        """Short stable hash of every value, for Parquet rows and artifact names."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, default=float).encode()
+        return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def _flatten(data: dict[str, Any]) -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            for sub, v in value.items():
+                flat[f"{key}.{sub}"] = v
+        else:
+            flat[key] = value
+    return flat
+
+
+def _coerce(path: str, f: dataclasses.Field, value: Any) -> Any:
+    if "choices" in f.metadata:
+        if value not in f.metadata["choices"]:
+            raise DesignError(path, value, f"one of {', '.join(f.metadata['choices'])}")
+        return value
+    if f.type in ("bool", bool):
+        if not isinstance(value, bool):
+            raise DesignError(path, value, "true or false")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise DesignError(path, value, "a number")
+    return float(value)
+
+
+FIELD_PATHS: tuple[str, ...] = tuple(
+    f"{name}.{f.name}" for name, cls in SECTIONS.items() for f in dataclasses.fields(cls)
+)
+
+
+def field_info(path: str) -> dataclasses.Field:
+    section, name = path.split(".")
+    for f in dataclasses.fields(SECTIONS[section]):
+        if f.name == name:
+            return f
+    raise KeyError(path)
+
+
+def bounds(design: Design, path: str) -> tuple[float, float]:
+    """Allowed [min, max] of a numeric field, given the other fields of ``design``.
+
+    Static bounds come from the field; some are tightened by geometry so that, e.g.,
+    a magnet always sits on the body and a channel is never narrower than a robot.
+    """
+    f = field_info(path)
+    lo, hi = float(f.metadata["min"]), float(f.metadata["max"])
+    r = design.robot
+    if path == "magnets.lateral_offset_m":
+        hi = min(hi, r.body_width_m / 2 - MAGNET_RADIUS_M)
+    elif path == "magnets.height_m":
+        lo = max(lo, -SHELL_BELOW_HIP_FRACTION * r.leg_length_m + MAGNET_RADIUS_M)
+        hi = min(hi, r.body_height_m - r.leg_length_m - MAGNET_RADIUS_M)
+    elif path in ("tether.front_anchor_x_m", "tether.back_anchor_x_m"):
+        lo, hi = max(lo, -r.body_length_m / 2), min(hi, r.body_length_m / 2)
+    elif path in ("tether.front_anchor_z_m", "tether.back_anchor_z_m"):
+        lo = max(lo, -SHELL_BELOW_HIP_FRACTION * r.leg_length_m)
+        hi = min(hi, r.body_height_m - r.leg_length_m)
+    elif path == "robot.leg_length_m":
+        # the shell keeps at least 1 cm above the hip axis for the chassis and motors
+        hi = min(hi, r.body_height_m - 0.01)
+    elif path == "arena.channel_width_m":
+        lo = max(lo, r.body_width_m * 1.05)
+    return lo, hi
+
+
+def _check(design: Design, path: str) -> None:
+    f = field_info(path)
+    value = getattr(getattr(design, path.split(".")[0]), path.split(".")[1])
+    if "choices" in f.metadata:
+        if value not in f.metadata["choices"]:
+            raise DesignError(path, value, f"one of {', '.join(f.metadata['choices'])}")
+        return
+    if isinstance(value, bool) or "min" not in f.metadata:
+        if not isinstance(value, bool):
+            raise DesignError(path, value, "true or false")
+        return
+    if not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise DesignError(path, value, "a finite number")
+    lo, hi = bounds(design, path)
+    tol = 1e-9 * max(1.0, abs(lo), abs(hi))
+    if not lo - tol <= value <= hi + tol:
+        raise DesignError(path, value, f"between {lo:g} and {hi:g}")
+
+
+def numeric_paths() -> tuple[str, ...]:
+    return tuple(p for p in FIELD_PATHS if "min" in field_info(p).metadata)

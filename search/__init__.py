@@ -1,0 +1,1 @@
+"""Optuna objective, study runner and Parquet store."""
