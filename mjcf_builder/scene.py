@@ -94,8 +94,10 @@ class Scene:
 
         # Magnets: north poles (red) on the front robot's rear face, south poles (blue)
         # on the back robot's front face; the pull is an adhesion actuator on the back
-        # magnet, acting through a contact pair whose margin and gap equal the
-        # activation range, so it pulls inside the range and nowhere else.
+        # magnet, acting through a contact pair. MuJoCo 4 detects a pair's contact up to
+        # margin + gap and makes it a constraint only below margin: with margin 0 and gap
+        # equal to the activation range the magnets touch like solids, and the adhesion
+        # pulls inside the range and nowhere else (measured in tests/test_model.py).
         self.magnet_actuators = {}
         for side in MAGNET_SIDES:
             fm = _magnet_part(f"magnet_{side}", (0.9, 0.1, 0.1, 1))
@@ -104,7 +106,7 @@ class Scene:
             self.robots[BACK].magnet_sites[f"front_{side}"].attach(bm)
             root.contact.add(
                 "pair", name=f"magnet_{side}", geom1=fm.find("geom", "magnet"), geom2=bm.find("geom", "magnet"),
-                margin=mg.activation_range_m, gap=mg.activation_range_m, condim=3,
+                margin=0.0, gap=mg.activation_range_m, condim=3,
                 friction=[0.5, 0.5, 0.005, 0.0001, 0.0001],
             )
             self.magnet_actuators[side] = root.actuator.add(

@@ -43,9 +43,10 @@ class RobotDesign:
     body_width_m: float = _num(0.04, 0.10, "overall width (shell, legs inside)", 0.06)
     body_height_m: float = _num(0.035, 0.07, "overall height, foot tip to shell top, standing", 0.045)
     mass_kg: float = _num(0.02, 0.12, "total mass of one robot", 0.0513)
-    # Modelling choice: L0 is the hip-to-foot distance of the C leg (its diameter). The
-    # VelociRoACH C leg is about 2.5 cm across; k_leg follows from k_rel and L0.
-    leg_length_m: float = _num(0.015, 0.035, "hip-to-foot length L0 of a C leg", 0.025)
+    # Modelling choice: L0 is the hip-to-foot distance of the C leg (its diameter). Half
+    # the 4.5 cm height, so a leg pointing up stays inside the envelope as one pointing
+    # down does; k_leg follows from k_rel and L0 (about 218 N/m).
+    leg_length_m: float = _num(0.015, 0.035, "hip-to-foot length L0 of a C leg", 0.0225)
     k_rel: float = _num(3.0, 30.0, "relative individual leg stiffness k_leg*L0/(m*g)", 9.74)
     leg_damping_ratio: float = _num(0.3, 2.0, "damping of a leg spring, fraction of critical", 1.0)
     motor_torque_max_nm: float = _num(0.002, 0.012, "stall torque of one side's motor at the crank", 0.007)
@@ -218,31 +219,48 @@ def field_info(path: str) -> dataclasses.Field:
     raise KeyError(path)
 
 
-def bounds(design: Design, path: str) -> tuple[float, float]:
-    """Allowed [min, max] of a numeric field, given the other fields of ``design``.
+def bounds(design: Design | dict[str, Any], path: str) -> tuple[float, float]:
+    """Allowed [min, max] of a numeric field, given the other fields (a Design or flat dict).
 
     Static bounds come from the field; some are tightened by geometry so that, e.g.,
     a magnet always sits on the body and a channel is never narrower than a robot.
     """
+    v = design.to_dict() if isinstance(design, Design) else {**Design().to_dict(), **design}
     f = field_info(path)
     lo, hi = float(f.metadata["min"]), float(f.metadata["max"])
-    r = design.robot
+    length, width = v["robot.body_length_m"], v["robot.body_width_m"]
+    height, leg = v["robot.body_height_m"], v["robot.leg_length_m"]
     if path == "magnets.lateral_offset_m":
-        hi = min(hi, r.body_width_m / 2 - MAGNET_RADIUS_M)
+        hi = min(hi, width / 2 - MAGNET_RADIUS_M)
     elif path == "magnets.height_m":
-        lo = max(lo, -SHELL_BELOW_HIP_FRACTION * r.leg_length_m + MAGNET_RADIUS_M)
-        hi = min(hi, r.body_height_m - r.leg_length_m - MAGNET_RADIUS_M)
+        lo = max(lo, -SHELL_BELOW_HIP_FRACTION * leg + MAGNET_RADIUS_M)
+        hi = min(hi, height - leg - MAGNET_RADIUS_M)
     elif path in ("tether.front_anchor_x_m", "tether.back_anchor_x_m"):
-        lo, hi = max(lo, -r.body_length_m / 2), min(hi, r.body_length_m / 2)
+        lo, hi = max(lo, -length / 2), min(hi, length / 2)
     elif path in ("tether.front_anchor_z_m", "tether.back_anchor_z_m"):
-        lo = max(lo, -SHELL_BELOW_HIP_FRACTION * r.leg_length_m)
-        hi = min(hi, r.body_height_m - r.leg_length_m)
+        lo = max(lo, -SHELL_BELOW_HIP_FRACTION * leg)
+        hi = min(hi, height - leg)
     elif path == "robot.leg_length_m":
         # the shell keeps at least 1 cm above the hip axis for the chassis and motors
-        hi = min(hi, r.body_height_m - 0.01)
+        hi = min(hi, height - 0.01)
     elif path == "arena.channel_width_m":
-        lo = max(lo, r.body_width_m * 1.05)
+        lo = max(lo, width * 1.05)
     return lo, hi
+
+
+def clamp_to_bounds(values: dict[str, Any]) -> dict[str, Any]:
+    """Move dependent fields inside the range the others allow (corners, sweeps).
+
+    Bounds depend only on robot fields, which have static bounds, so one pass over the
+    robot fields and one over the rest settles every value.
+    """
+    out = {**Design().to_dict(), **values}
+    order = [p for p in numeric_paths() if p.startswith("robot.")] + [
+        p for p in numeric_paths() if not p.startswith("robot.")]
+    for path in order:
+        lo, hi = bounds(out, path)
+        out[path] = min(max(float(out[path]), lo), hi)
+    return out
 
 
 def _check(design: Design, path: str) -> None:

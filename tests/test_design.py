@@ -1,0 +1,75 @@
+"""The design record: defaults from the paper, flat round trip, refusals that name the field."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from roach_design.design import FIELD_PATHS, Design, DesignError, bounds
+
+
+def test_defaults_follow_the_paper() -> None:
+    d = Design()
+    assert (d.robot.body_length_m, d.robot.body_width_m, d.robot.body_height_m) == (0.10, 0.06, 0.045)
+    assert d.robot.mass_kg == 0.0513 and d.robot.k_rel == 9.74
+    assert d.magnets.activation_range_m == 0.03
+    assert d.arena.step_height_m == 0.05 and d.arena.channel_width_m == 0.20
+    assert d.arena.friction == 1.0 and d.arena.obstacle_distance_m == 0.5
+
+
+def test_flat_dict_and_toml_round_trip(tmp_path) -> None:
+    d = Design().replace(**{"magnets.pull_force_n": 0.8, "arena.obstacle": "slope", "arena.walls": False})
+    flat = d.to_dict()
+    assert set(flat) == set(FIELD_PATHS) and flat["magnets.pull_force_n"] == 0.8
+    assert Design.from_dict(flat) == d
+    path = tmp_path / "d.toml"
+    d.save(path)
+    assert Design.load(path) == d
+    assert Design.load(path).digest() == d.digest() != Design().digest()
+
+
+@pytest.mark.parametrize(
+    "path, value, fragment",
+    [
+        ("magnets.pull_force_n", -0.1, "between 0 and 3"),
+        ("arena.channel_width_m", 0.05, "between 0.063 and 1"),  # narrower than a robot
+        ("magnets.lateral_offset_m", 0.04, "between 0 and 0.026"),  # off the 6 cm wide body
+        ("tether.front_anchor_x_m", 0.07, "between -0.05 and 0.05"),
+        ("robot.k_rel", float("nan"), "finite"),
+        ("arena.obstacle", "wall", "one of flat, step, slope"),
+        ("arena.walls", "yes", "true or false"),
+        ("robot.mass_kg", "heavy", "a number"),
+        ("robot.wings", 2, "unknown field"),
+    ],
+)
+def test_bad_values_are_refused_with_field_value_and_range(path, value, fragment) -> None:
+    with pytest.raises(DesignError) as err:
+        Design().replace(**{path: value})
+    msg = str(err.value)
+    assert path in msg and fragment in msg and repr(value) in msg
+
+
+def test_dependent_bounds_follow_the_other_fields() -> None:
+    wide = Design().replace(**{"robot.body_width_m": 0.09})
+    assert bounds(wide, "arena.channel_width_m")[0] == pytest.approx(0.0945)
+    assert bounds(wide, "magnets.lateral_offset_m")[1] > bounds(Design(), "magnets.lateral_offset_m")[1]
+
+
+def test_cli_prints_a_bad_design_without_traceback(tmp_path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[arena]\nchannel_width_m = 0.03\n")
+    out = tmp_path / "out"
+    res = subprocess.run(
+        [sys.executable, "-m", "roach_design.cli", "export-mjcf", "--design", str(bad), "--out", str(out)],
+        capture_output=True, text=True,
+    )
+    assert res.returncode == 2
+    assert "arena.channel_width_m" in res.stderr and "0.03" in res.stderr and "between" in res.stderr
+    assert "Traceback" not in res.stderr and not out.exists()
+    missing = subprocess.run(
+        [sys.executable, "-m", "roach_design.cli", "design", "--design", str(tmp_path / "nope.toml")],
+        capture_output=True, text=True,
+    )
+    assert missing.returncode == 2 and "nope.toml" in missing.stderr and "Traceback" not in missing.stderr

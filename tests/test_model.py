@@ -1,0 +1,336 @@
+"""The compiled model measured as a test rig would: mass, size, springs, magnets, tether."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import mujoco
+import numpy as np
+import pytest
+
+from mjcf_builder.robot import POSITIONS, SIDES
+from mjcf_builder.runtime import has_warning, quat_to_euler
+from mjcf_builder.scene import Scene
+from roach_design.design import Design, bounds, clamp_to_bounds, field_info, numeric_paths
+
+FLAT = Design().replace(**{"arena.obstacle": "flat", "arena.walls": False})
+
+
+def _robot_geoms(model: mujoco.MjModel, robot: str, kinds=("shell", "leg_")) -> list[int]:
+    return [g for g in range(model.ngeom)
+            if model.geom(g).name.startswith(tuple(f"{robot}/{k}" for k in kinds))]
+
+
+def _aabb(model: mujoco.MjModel, data: mujoco.MjData, gids: list[int]) -> np.ndarray:
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for g in gids:
+        pos, mat, size = data.geom_xpos[g], data.geom_xmat[g].reshape(3, 3), model.geom_size[g]
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            ext = np.abs(mat) @ size
+            lo, hi = np.minimum(lo, pos - ext), np.maximum(hi, pos + ext)
+        else:  # capsule: segment along local z plus radius
+            axis = mat[:, 2] * size[1]
+            for end in (pos - axis, pos + axis):
+                lo, hi = np.minimum(lo, end - size[0]), np.maximum(hi, end + size[0])
+    return hi - lo
+
+
+def test_mass_is_51_3_g_per_robot(make_sim) -> None:
+    sim = make_sim(Design())
+    for robot in ("front", "back"):
+        mass = sim.model.body_subtreemass[sim.ix.robots[robot].body]
+        assert mass == pytest.approx(0.0513, rel=0.01)
+
+
+def test_body_envelope_is_10_by_6_by_4_5_cm(make_sim) -> None:
+    sim = make_sim(Design())
+    mujoco.mj_forward(sim.model, sim.data)
+    size = _aabb(sim.model, sim.data, _robot_geoms(sim.model, "front"))
+    np.testing.assert_allclose(size, [0.10, 0.06, 0.045], rtol=0.05)
+
+
+def _lock_cranks(sim) -> None:
+    """A test rig's brake: the motors hold their crank angle stiffly."""
+    for robot in sim.ix.robots.values():
+        for a in robot.motors:
+            sim.model.actuator_gainprm[a, 0] = 1.0
+            sim.model.actuator_biasprm[a, 2] = -1.0
+            sim.model.actuator_forcerange[a] = [-1.0, 1.0]
+
+
+def _leg_loads(sim, robot: str) -> dict[tuple[str, str], tuple[float, float]]:
+    """Normal force on each leg and its hip-to-foot length, read from the simulation."""
+    m, d = sim.model, sim.data
+    f = np.zeros(6)
+    out = {}
+    for side in SIDES:
+        for pos in POSITIONS:
+            gids = {m.geom(f"{robot}/leg_{side}_{pos}_{i}").id for i in range(4)}
+            force = 0.0
+            for j, c in enumerate(d.contact[:d.ncon]):
+                if c.geom1 in gids or c.geom2 in gids:
+                    mujoco.mj_contactForce(m, d, j, f)
+                    force += f[0]
+            hip = d.xpos[m.body(f"{robot}/hip_{side}_{pos}").id]
+            foot = d.site_xpos[m.site(f"{robot}/foot_{side}_{pos}").id]
+            out[(side, pos)] = (force, float(np.linalg.norm(foot - hip)))
+    return out
+
+
+@pytest.mark.parametrize("k_rel", [9.74, 5.0, 20.0])
+def test_static_load_gives_the_designed_k_rel(make_sim, k_rel) -> None:
+    design = FLAT.replace(**{"robot.k_rel": k_rel})
+    sim = make_sim(design)
+    sim.ix.attach_tether(False)
+    sim.ix.place(sim.data, "back", -0.5, 0.5, 0.03)
+    _lock_cranks(sim)
+    sim.step(600)
+    before = _leg_loads(sim, "front")
+    weight = design.robot.mass_kg * 9.81
+    sim.data.xfrc_applied[sim.ix.robots["front"].body, 2] = -weight  # a second robot's weight
+    sim.step(600)
+    after = _leg_loads(sim, "front")
+    measured = []
+    for leg, (f1, len1) in after.items():
+        f0, len0 = before[leg]
+        if f1 > 0.02:  # a stance leg
+            k_leg = (f1 - f0) / (len0 - len1)
+            measured.append(k_leg * design.robot.leg_length_m / weight)
+    assert len(measured) == 3  # a tripod carries the robot
+    for k in measured:
+        assert k == pytest.approx(k_rel, rel=0.10)
+
+
+def _zero_g_pair(make_sim, gap: float, **over):
+    design = FLAT.replace(**over)
+    sim = make_sim(design)
+    sim.model.opt.gravity[:] = 0.0
+    sim.ix.attach_tether(False)
+    r = design.magnets
+    mujoco.mj_forward(sim.model, sim.data)
+    # put the back robot so that the magnet surfaces are `gap` apart, both afloat
+    sim.ix.place(sim.data, "front", 0.0, 0.0, 0.06)
+    sim.ix.place(sim.data, "back", -0.2, 0.0, 0.06)
+    mujoco.mj_forward(sim.model, sim.data)
+    g0 = sim.ix.magnet_gap(sim.data, 0)
+    sim.ix.place(sim.data, "back", -0.2 + g0 - gap, 0.0, 0.06)
+    mujoco.mj_forward(sim.model, sim.data)
+    assert sim.ix.magnet_gap(sim.data, 0) == pytest.approx(gap, abs=1e-9)
+    return sim, r
+
+
+def _separates(make_sim, pull: float, magnets: tuple[int, ...], force: float) -> bool:
+    """Hold the pair, then pull it apart with a constant ``force`` for 1 s."""
+    sim, design = _zero_g_pair(make_sim, 0.0, **{"magnets.pull_force_n": pull})
+    m, d, ix = sim.model, sim.data, sim.ix
+    for k in magnets:
+        ix.set_magnet(d, k, 1.0)
+    sim.step(40)
+    assert ix.magnet_gap(d, magnets[0]) < 1e-3
+    back, front = ix.robots["back"].body, ix.robots["front"].body
+    # one magnet: pull on the line through it, so no torque opens the pair like a hinge
+    site = m.site("back/magnet_front_left").id if len(magnets) == 1 else None
+    for _ in range(200):
+        d.qfrc_applied[:] = 0.0
+        for body, sign in ((back, -1.0), (front, 1.0)):
+            p = d.site_xpos[site] + [0.0 if body == back else 0.008, 0, 0] if site is not None else d.xipos[body]
+            mujoco.mj_applyFT(m, d, np.array([sign * force, 0, 0]), np.zeros(3), p, body, d.qfrc_applied)
+        sim.step()
+    return ix.magnet_gap(d, magnets[0]) > design.activation_range_m
+
+
+@pytest.mark.parametrize("pull", [0.2, 0.5, 1.5])
+def test_magnet_pairs_break_away_at_the_configured_force(make_sim, pull) -> None:
+    # both pairs on: they hold 90% of twice the pull and let go at 110%
+    assert not _separates(make_sim, pull, (0, 1), 0.9 * 2 * pull)
+    assert _separates(make_sim, pull, (0, 1), 1.1 * 2 * pull)
+    # one pair on its own
+    assert not _separates(make_sim, pull, (0,), 0.9 * pull)
+    assert _separates(make_sim, pull, (0,), 1.1 * pull)
+
+
+def test_magnets_pull_inside_their_range_and_nowhere_beyond(make_sim) -> None:
+    rng, pull, mass = 0.03, 0.5, 0.0513
+    expected = 2 * (2 * pull / mass)  # relative acceleration: two pairs, both robots pulled
+    for gap, pulls in ((rng + 0.005, False), (rng - 0.005, True)):
+        sim, _ = _zero_g_pair(make_sim, gap, **{"magnets.activation_range_m": rng})
+        sim.ix.set_magnet(sim.data, 0, 1.0)
+        sim.ix.set_magnet(sim.data, 1, 1.0)
+        sim.step()
+        v0 = sim.robot_vel("back")[0] - sim.robot_vel("front")[0]
+        sim.step(4)
+        v1 = sim.robot_vel("back")[0] - sim.robot_vel("front")[0]
+        accel = (v1 - v0) / (4 * sim.model.opt.timestep)
+        if pulls:
+            assert accel == pytest.approx(expected, rel=0.05)
+        else:
+            assert abs(accel) < 1e-9
+    sim, _ = _zero_g_pair(make_sim, rng - 0.005, **{"magnets.activation_range_m": rng})
+    sim.step(20)  # switched off: no pull even in range
+    assert abs(sim.robot_vel("back")[0]) < 1e-9
+
+
+def test_tether_pulls_up_to_its_maximum_and_never_pushes(make_sim) -> None:
+    design = FLAT.replace(**{"tether.max_tension_n": 0.4, "tether.length_m": 0.3})
+    sim = make_sim(design)
+    m, d, ix = sim.model, sim.data, sim.ix
+    m.opt.gravity[:] = 0.0
+    ix.place(d, "front", 0.0, 0.0, 0.06)
+    ix.place(d, "back", -0.2, 0.0, 0.06)
+    mujoco.mj_forward(m, d)
+    # slack rope, winch off: nothing moves
+    sim.step(20)
+    assert np.abs(sim.robot_vel("front")).max() < 1e-9
+    # winch at full tension: each robot accelerates at T/m towards the other
+    ix.set_tether(d, 1.0)
+    sim.step()
+    v0 = sim.robot_vel("front")[0]
+    sim.step(4)
+    accel = (sim.robot_vel("front")[0] - v0) / (4 * m.opt.timestep)
+    assert accel == pytest.approx(-0.4 / design.robot.mass_kg, rel=0.05)
+    # robots thrown towards each other with the winch on: the rope only ever adds closing speed
+    ix.place(d, "front", 0.0, 0.0, 0.06)
+    ix.place(d, "back", -0.25, 0.0, 0.06)
+    d.qvel[ix.robots["front"].dof] = -0.3
+    mujoco.mj_forward(m, d)
+    closing = []
+    for _ in range(200):
+        if sim.robot_pos("front")[0] - sim.robot_pos("back")[0] < 0.12:  # about to meet
+            break
+        sim.step()
+        closing.append(sim.robot_vel("back")[0] - sim.robot_vel("front")[0])
+    assert len(closing) > 10 and np.all(np.diff(closing) >= -1e-9)
+    # thrown apart with the winch off: taut at its length, never longer than a little stretch
+    ix.set_tether(d, 0.0)
+    ix.place(d, "front", 0.0, 0.0, 0.06)
+    ix.place(d, "back", -0.2, 0.0, 0.06)
+    d.qvel[ix.robots["front"].dof] = 0.5
+    mujoco.mj_forward(m, d)
+    lengths = []
+    for _ in range(200):
+        sim.step()
+        lengths.append(ix.tether_length(d))
+    assert max(lengths) < 0.3 + 0.003 and lengths[-1] > 0.25
+    # released: the same throw is not held back
+    ix.attach_tether(False)
+    ix.place(d, "front", 0.0, 0.0, 0.06)
+    ix.place(d, "back", -0.2, 0.0, 0.06)
+    d.qvel[ix.robots["front"].dof] = 0.5
+    mujoco.mj_forward(m, d)
+    sim.step(200)
+    assert ix.tether_length(d) > 0.4
+
+
+def test_glass_walls_keep_their_low_friction_against_legs_and_shell(make_sim) -> None:
+    design = Design().replace(**{"arena.wall_friction": 0.05, "arena.channel_width_m": 0.2})
+    sim = make_sim(design)
+    m, d, ix = sim.model, sim.data, sim.ix
+    # press the front robot's left side into the left wall
+    ix.place(d, "front", 0.0, 0.1 - 0.03 + 0.003, 0.022)
+    mujoco.mj_forward(m, d)
+    wall = ix.walls[0]
+    kinds = set()
+    for c in d.contact[:d.ncon]:
+        if wall in (c.geom1, c.geom2):
+            other = m.geom(c.geom2 if c.geom1 == wall else c.geom1).name
+            kinds.add("shell" if other.endswith("shell") else "leg" if "/leg_" in other else other)
+            assert c.friction[0] == pytest.approx(0.05)
+    assert kinds == {"shell", "leg"}
+    # and the floor keeps its own friction of 1 under the legs
+    floor = [c.friction[0] for c in d.contact[:d.ncon] if ix.floor in (c.geom1, c.geom2)]
+    assert floor and all(f == pytest.approx(1.0) for f in floor)
+
+
+def _corner_designs() -> list[tuple[str, Design]]:
+    """Default, all-min, all-max, and every field alone at its min and its max."""
+    out = [("default", Design())]
+    for end, name in ((0, "all-min"), (1, "all-max")):
+        values = clamp_to_bounds({p: field_info(p).metadata[("min", "max")[end]] for p in numeric_paths()})
+        out.append((name, Design.from_dict(values)))
+    for path in numeric_paths():
+        for end in (0, 1):
+            values = clamp_to_bounds({path: bounds(Design(), path)[end]})
+            out.append((f"{path}={('min', 'max')[end]}", Design.from_dict(values)))
+    for kind in ("flat", "slope"):
+        out.append((f"obstacle={kind}", Design().replace(**{"arena.obstacle": kind})))
+    return out
+
+
+def test_every_corner_of_the_design_space_runs_10_s_without_warnings(make_sim) -> None:
+    rng = np.random.default_rng(0)
+    failures = []
+    for name, design in _corner_designs():
+        sim = make_sim(design)
+        for _ in range(100):  # 10 s, a new random command every 0.1 s
+            sim.data.ctrl[:] = rng.uniform(sim.model.actuator_ctrlrange[:, 0], sim.model.actuator_ctrlrange[:, 1])
+            sim.step(20)
+        if has_warning(sim.data) or not np.all(np.isfinite(sim.data.qpos)):
+            failures.append(name)
+    assert not failures
+
+
+def test_one_robot_at_full_leg_speed_runs_forward(make_sim) -> None:
+    sim = make_sim(FLAT)
+    m, d, ix = sim.model, sim.data, sim.ix
+    ix.attach_tether(False)
+    ix.place(d, "back", -0.5, 0.6, 0.03)  # parked out of the way
+    front = ix.robots["front"]
+    for a in front.motors:
+        d.ctrl[a] = m.actuator_ctrlrange[a, 1]
+    legs = set(front.leg_geoms.tolist())
+    pen, forward, worst = [], [], 0.0
+    for _ in range(1000):  # 5 s
+        sim.step()
+        q = d.qpos[front.qpos + 3:front.qpos + 7]
+        roll, pitch, yaw = quat_to_euler(q)
+        worst = max(worst, abs(roll), abs(pitch))
+        v = d.qvel[front.dof:front.dof + 2]
+        forward.append(v[0] * np.cos(yaw) + v[1] * np.sin(yaw))
+        for c in d.contact[:d.ncon]:
+            if (c.geom1 == ix.floor and c.geom2 in legs) or (c.geom2 == ix.floor and c.geom1 in legs):
+                pen.append(-c.dist)
+    assert np.mean(forward) >= 0.3
+    assert worst < np.radians(60)  # never flipped
+    assert np.median(pen) < 0.002
+    assert not has_warning(d)
+
+
+def test_exported_scene_loads_without_this_package_and_simulates_the_same(tmp_path) -> None:
+    design = Design()
+    Scene(design).export(tmp_path)
+    script = textwrap.dedent(f"""
+        import sys
+        for name in ("roach_design", "mjcf_builder", "dm_control", "policies", "search"):
+            sys.modules[name] = None  # any import of them now fails
+        import mujoco, numpy as np
+        m = mujoco.MjModel.from_xml_path({str(tmp_path / "scene.xml")!r})
+        d = mujoco.MjData(m)
+        d.ctrl[:] = 0.5 * m.actuator_ctrlrange[:, 1]
+        mujoco.mj_step(m, d, nstep=400)
+        np.save({str(tmp_path / "qpos.npy")!r}, d.qpos)
+    """)
+    subprocess.run([sys.executable, "-c", script], check=True)
+    physics = Scene(design).physics()
+    m, d = physics.model.ptr, physics.data.ptr
+    d.ctrl[:] = 0.5 * m.actuator_ctrlrange[:, 1]
+    mujoco.mj_step(m, d, nstep=400)
+    np.testing.assert_allclose(np.load(tmp_path / "qpos.npy"), d.qpos, atol=1e-9)
+
+
+def test_export_command_writes_scene_design_and_build_sheet(tmp_path) -> None:
+    out = tmp_path / "best"
+    design = Design().replace(**{"magnets.pull_force_n": 0.75, "arena.channel_width_m": 0.15})
+    design.save(tmp_path / "d.toml")
+    res = subprocess.run(
+        [sys.executable, "-m", "roach_design.cli", "export-mjcf", "--design", str(tmp_path / "d.toml"),
+         "--out", str(out)], capture_output=True, text=True, check=True,
+    )
+    assert "scene.xml" in res.stdout
+    assert Design.load(out / "design.toml") == design
+    sheet = (out / "build_sheet.md").read_text()
+    k_leg = 9.74 * 0.0513 * 9.81 / design.robot.leg_length_m
+    for expected in ("0.750 N", "150 mm", f"{k_leg:.1f} N/m", "9.74", "51.3 g", "mm |"):
+        assert expected in sheet
+    mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
