@@ -33,7 +33,7 @@ def _site_mm(model: mujoco.MjModel, name: str) -> str:
 
 
 def build_sheet(design: Design, model: mujoco.MjModel) -> str:
-    r, mg, t, a = design.robot, design.magnets, design.tether, design.arena
+    r, mg, a = design.robot, design.magnets, design.arena
     front_mass = model.body_subtreemass[model.body(NAMES.chassis(FRONT)).id] * 1000
     slide = model.joint(NAMES.leg_slide(FRONT, "left", "front"))
     k_leg = float(model.jnt_stiffness[slide.id])

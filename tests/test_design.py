@@ -63,13 +63,13 @@ def test_cli_prints_a_bad_design_without_traceback(tmp_path) -> None:
     out = tmp_path / "out"
     res = subprocess.run(
         [sys.executable, "-m", "roach_design.cli", "export-mjcf", "--design", str(bad), "--out", str(out)],
-        capture_output=True, text=True,
+        capture_output=True, text=True, cwd=tmp_path,
     )
     assert res.returncode == 2
     assert "arena.channel_width_m" in res.stderr and "0.03" in res.stderr and "between" in res.stderr
     assert "Traceback" not in res.stderr and not out.exists()
     missing = subprocess.run(
         [sys.executable, "-m", "roach_design.cli", "design", "--design", str(tmp_path / "nope.toml")],
-        capture_output=True, text=True,
+        capture_output=True, text=True, cwd=tmp_path,
     )
     assert missing.returncode == 2 and "nope.toml" in missing.stderr and "Traceback" not in missing.stderr

@@ -325,7 +325,7 @@ def test_export_command_writes_scene_design_and_build_sheet(tmp_path) -> None:
     design.save(tmp_path / "d.toml")
     res = subprocess.run(
         [sys.executable, "-m", "roach_design.cli", "export-mjcf", "--design", str(tmp_path / "d.toml"),
-         "--out", str(out)], capture_output=True, text=True, check=True,
+         "--out", str(out)], capture_output=True, text=True, check=True, cwd=tmp_path,
     )
     assert "scene.xml" in res.stdout
     assert Design.load(out / "design.toml") == design
