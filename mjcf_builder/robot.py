@@ -31,6 +31,7 @@ LEG_MASS_KG = 0.0006  # one C leg with its crank link
 HIP_MASS_KG = 0.00005
 HIP_ARMATURE_KG_M2 = 2e-6  # geared motor's rotor inertia seen at the crank
 LEG_SEGMENTS = 4
+LEG_REACH_FRACTION = 0.35
 SIDES = ("left", "right")
 POSITIONS = ("front", "middle", "rear")
 # Legs whose C starts pointing down at crank angle 0 (tripod A); the others start up.
@@ -100,7 +101,11 @@ class VelociRoACH:
         c_leg = robot.leg_damping_ratio * 2.0 * math.sqrt(k_leg * robot.mass_kg / 3.0)
         rc = min(0.003, L0 / 6)
         arc_r = L0 / 2 - rc
-        hip_x = {"front": L / 2 - L0, "middle": 0.0, "rear": -(L / 2 - L0)}
+        # Front and rear cranks sit close enough to the ends that a leg swinging through
+        # horizontal reaches LEG_REACH_FRACTION * L0 past the shell: that is what lets
+        # the front legs climb a step face and the rear legs push off it.
+        end_x = L / 2 - (1.0 - LEG_REACH_FRACTION) * L0
+        hip_x = {"front": end_x, "middle": 0.0, "rear": -end_x}
         for side, sy in (("left", 1.0), ("right", -1.0)):
             for pos in POSITIONS:
                 inset = rc + (0.007 if pos == "middle" else 0.001)

@@ -1,0 +1,385 @@
+"""The cooperative climbing environment of the paper, built from a Design.
+
+Interface (what ``policies`` relies on, Gymnasium style, no gym dependency):
+
+* ``reset(seed=None) -> (obs, info)``; ``step(action) -> (obs, reward, terminated,
+  truncated, info)``; ``obs_dim``, ``act_dim``; actions are float arrays in [-1, 1].
+* ``info`` holds every reward term (``reward_terms``), the outcome state of this step,
+  the connections and, when an episode ends, ``termination`` (its reason).
+
+Observation (29 values): for the front then the back robot [x, y, z, vx, vy, vz, roll,
+pitch, yaw, motor angle left, motor angle right] (motor angles wrapped to [-pi, pi)),
+then the obstacle [kind (0 flat, 1 step, 2 slope), height m or angle rad, x of its foot],
+then the connections [magnet 1 engaged, magnet 2 engaged, tether attached, tension].
+
+Action (7 values): leg speed of the front robot's left and right motors and of the back
+robot's left and right motors (fraction of the no-load speed), tether tension and the
+two magnets (a value above 0 asks for that fraction of the maximum).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from mjcf_builder.runtime import BACK, FRONT, SceneIndex, has_warning, quat_to_euler
+from mjcf_builder.scene import compile_model
+from roach_design.design import Design
+
+FRAME_SKIP = 20  # physics steps per action: 20 x 5 ms = 0.1 s, as the paper
+CONTROL_DT_S = 0.1
+OBS_DIM, ACT_DIM = 29, 7
+OBSTACLE_CODES = {"flat": 0.0, "step": 1.0, "slope": 2.0}
+STARTS = ("train", "I", "II", "III")
+
+
+class Outcome(StrEnum):
+    """Outcome states of the paper's primitive analysis (Figures 4.5, 4.7, Table 4.1)."""
+
+    START = "Start"
+    ALIGNED = "Aligned"
+    PITCHED_UP = "Pitched Up"
+    SUCCESS = "Success"
+    FLIP_OVER = "Flip Over"
+    LATERAL = "Lateral"
+
+
+ABSORBING = (Outcome.SUCCESS, Outcome.FLIP_OVER, Outcome.LATERAL)
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the reward terms (paper values); a term missing from a stage is 0."""
+
+    survival: float = 0.05
+    forward: float = 1.0
+    lateral_velocity: float = 0.5
+    align: float = 1.0
+    lateral_offset: float = 0.5
+    yaw: float = 0.1  # p in R3: big enough to matter, small enough that standing still loses
+    height: float = 1.0
+
+
+# Which terms each of the paper's reward functions adds (R_k includes R_1 .. R_k).
+REWARD_TERMS = {
+    "r1": ("survival", "forward", "lateral_velocity"),
+    "r2": ("align", "lateral_offset"),
+    "r3": ("yaw",),
+    "r4": ("height",),
+}
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything about an episode that is not the mechanism: start, reward, horizon."""
+
+    start: str = "train"
+    reward: str = "r4"  # the paper's R_k: r1 .. r4, each including those before
+    weights: RewardWeights = field(default_factory=RewardWeights)
+    connections: bool = True  # False: the flat stage, last three actions forced to zero
+    horizon_actions: int = 100  # 10 s for training; evaluation uses longer horizons
+    back_start_xy_m: tuple[float, float] = (-0.3, 0.0)  # primitive I's (x2, y2)
+    start_noise_m: float = 0.01
+    start_yaw_noise_rad: float = math.radians(15.0)
+    lateral_yaw_rad: float = math.radians(60.0)  # heading beyond this for 1 s: Lateral
+    lateral_hold_actions: int = 10
+    release_margin_m: float = 0.01  # hind end within this of the edge: release all
+
+    def __post_init__(self) -> None:
+        from roach_design.design import DesignError
+
+        if self.start not in STARTS:
+            raise DesignError("start", self.start, f"one of {', '.join(STARTS)}")
+        if self.reward not in REWARD_TERMS:
+            raise DesignError("reward", self.reward, f"one of {', '.join(REWARD_TERMS)}")
+        if self.horizon_actions < 1:
+            raise DesignError("horizon_actions", self.horizon_actions, "at least 1")
+
+    @property
+    def enabled_terms(self) -> tuple[str, ...]:
+        keys = list(REWARD_TERMS)
+        return tuple(t for k in keys[: keys.index(self.reward) + 1] for t in REWARD_TERMS[k])
+
+
+@dataclass
+class _Geometry:
+    kind: str
+    foot_x: float  # where the obstacle starts rising
+    edge_x: float  # where its flat top begins
+    top_z: float
+    size: float  # height (step) or angle in rad (slope), 0 for flat
+
+
+def obstacle_geometry(design: Design) -> _Geometry:
+    a = design.arena
+    if a.obstacle == "step":
+        return _Geometry("step", a.obstacle_distance_m, a.obstacle_distance_m, a.step_height_m, a.step_height_m)
+    if a.obstacle == "slope":
+        th = math.radians(a.slope_angle_deg)
+        return _Geometry("slope", a.obstacle_distance_m, a.obstacle_distance_m + a.slope_height_m / math.tan(th),
+                         a.slope_height_m, th)
+    return _Geometry("flat", math.inf, math.inf, 0.0, 0.0)
+
+
+class ClimbEnv:
+    """Two robots, one obstacle, the paper's connection rules and rewards."""
+
+    obs_dim = OBS_DIM
+    act_dim = ACT_DIM
+
+    def __init__(self, design: Design, config: EnvConfig | None = None, *, model: mujoco.MjModel | None = None,
+                 seed: int | None = None) -> None:
+        self.design = design
+        self.config = config or EnvConfig()
+        self.model = model if model is not None else compile_model(design)
+        self.data = mujoco.MjData(self.model)
+        self.ix = SceneIndex(self.model)
+        self.geometry = obstacle_geometry(design)
+        self._front_geoms = self._robot_geom_ids(FRONT)
+        self._rng = np.random.default_rng(seed)
+        self._terms = self.config.enabled_terms
+        self._t = 0
+        self._obs = np.zeros(OBS_DIM, np.float32)
+
+    # --- public interface -----------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        self.ix.attach_tether(False)
+        self._released = False
+        self._magnets_on = np.zeros(2, bool)
+        self._tether_level = 0.0
+        self._lateral_count = 0
+        self._t = 0
+        self._start_state(self.config.start)
+        mujoco.mj_forward(m, d)
+        self._prev_xy = self._positions()
+        self.state = self._classify()
+        self._states = [self.state]
+        self._obs = self._observe()
+        return self._obs.copy(), {"outcome": str(self.state)}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        m, d, ix = self.model, self.data, self.ix
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        if not self.config.connections:
+            a[4:] = 0.0
+        speed = self.design.robot.motor_speed_max_rad_s
+        for robot, (left, right) in ((FRONT, a[0:2]), (BACK, a[2:4])):
+            motors = ix.robots[robot].motors
+            d.ctrl[motors[0]] = left * speed
+            d.ctrl[motors[1]] = right * speed
+        self._apply_connections(a)
+        before = self._positions()
+        mujoco.mj_step(m, d, nstep=FRAME_SKIP)
+        self._t += 1
+        info: dict[str, Any] = {}
+        if has_warning(d) or not np.all(np.isfinite(d.qpos)) or not np.all(np.isfinite(d.qvel)):
+            info.update(termination="unstable", outcome=str(self.state), reward_terms={}, states=list(self._states))
+            mujoco.mj_resetData(m, d)  # never hand NaN to the caller
+            return self._obs.copy(), 0.0, True, False, info
+        terms = self._reward_terms(before)
+        reward = float(sum(terms.values()))
+        self._update_release()
+        self.state = self._classify()
+        if self.state != self._states[-1]:
+            self._states.append(self.state)
+        self._obs = self._observe()
+        terminated = self.state in ABSORBING
+        truncated = not terminated and self._t >= self.config.horizon_actions
+        info.update(reward_terms=terms, outcome=str(self.state), magnets=self._magnets_on.tolist(),
+                    tether_attached=ix.tether_attached(), time_s=self._t * CONTROL_DT_S)
+        if terminated or truncated:
+            info["termination"] = {Outcome.SUCCESS: "success", Outcome.FLIP_OVER: "flip",
+                                   Outcome.LATERAL: "lateral"}.get(self.state, "horizon")
+            info["states"] = [str(s) for s in self._states]
+        return self._obs.copy(), reward, terminated, truncated, info
+
+    @property
+    def states_visited(self) -> list[Outcome]:
+        return list(self._states)
+
+    # --- connections ----------------------------------------------------------------
+    def _apply_connections(self, a: np.ndarray) -> None:
+        ix, d = self.ix, self.data
+        behind = self._back_is_behind()
+        rng = self.design.magnets.activation_range_m
+        for k in range(2):
+            ask = a[5 + k] > 0.0 and not self._released
+            self._magnets_on[k] = bool(ask and behind and ix.magnet_gap(d, k) < rng)
+            ix.set_magnet(d, k, a[5 + k] if self._magnets_on[k] else 0.0)
+        if not self._released and not ix.tether_attached() and self._front_touches_obstacle():
+            ix.attach_tether(True)
+        self._tether_level = float(max(a[4], 0.0)) if ix.tether_attached() else 0.0
+        ix.set_tether(d, self._tether_level)
+
+    def _update_release(self) -> None:
+        """All connections let go once the front robot's hind end nears the edge."""
+        if self._released or self.geometry.kind == "flat":
+            return
+        rear = self.data.site_xpos[self.ix.robots[FRONT].rear_end]
+        if rear[0] >= self.geometry.edge_x - self.config.release_margin_m:
+            self._released = True
+            self.ix.attach_tether(False)
+            self.ix.set_tether(self.data, 0.0)
+            for k in range(2):
+                self.ix.set_magnet(self.data, k, 0.0)
+            self._magnets_on[:] = False
+
+    def _back_is_behind(self) -> bool:
+        f, b = self.ix.robots[FRONT], self.ix.robots[BACK]
+        rel = self.data.xpos[b.body] - self.data.xpos[f.body]
+        heading = self.data.xmat[f.body].reshape(3, 3)[:, 0]
+        return float(rel @ heading) < 0.0
+
+    def _front_touches_obstacle(self) -> bool:
+        obstacle = self.ix.obstacle
+        if obstacle < 0:
+            return False
+        for c in self.data.contact[: self.data.ncon]:
+            if (c.geom1 == obstacle and c.geom2 in self._front_geoms) or (
+                    c.geom2 == obstacle and c.geom1 in self._front_geoms):
+                return True
+        return False
+
+    def _robot_geom_ids(self, robot: str) -> frozenset[int]:
+        body_ids = {b for b in range(self.model.nbody) if self.model.body(b).name.startswith(f"{robot}/")}
+        return frozenset(g for g in range(self.model.ngeom) if self.model.geom_bodyid[g] in body_ids)
+
+    # --- rewards --------------------------------------------------------------------
+    def _positions(self) -> np.ndarray:
+        d, ix = self.data, self.ix
+        return np.array([d.qpos[ix.robots[r].qpos:ix.robots[r].qpos + 2] for r in (FRONT, BACK)])
+
+    def _reward_terms(self, before: np.ndarray) -> dict[str, float]:
+        w = self.config.weights
+        vel = (self._positions() - before) / CONTROL_DT_S  # mean velocity over the action
+        (x1, y1), (x2, y2) = self._positions()
+        yaw1 = quat_to_euler(self._quat(FRONT))[2]
+        d = self.data
+        f = self.ix.robots[FRONT]
+        values = {
+            "survival": w.survival,
+            "forward": w.forward * (vel[0, 0] + vel[1, 0]),
+            "lateral_velocity": -w.lateral_velocity * (abs(vel[0, 1]) + abs(vel[1, 1])),
+            "align": w.align * float(self._aligned_now()),
+            "lateral_offset": -w.lateral_offset * abs(y2 - y1),
+            "yaw": -w.yaw * abs(yaw1),
+            "height": w.height * (d.site_xpos[f.front_end][2] + d.site_xpos[f.rear_end][2]),
+        }
+        return {k: float(values[k]) for k in self._terms}
+
+    def _aligned_now(self) -> bool:
+        """The paper's r_align: back robot behind and within the activation range."""
+        rng = self.design.magnets.activation_range_m
+        return self._back_is_behind() and min(self.ix.magnet_gap(self.data, k) for k in range(2)) < rng
+
+    # --- outcome states -------------------------------------------------------------
+    def _quat(self, robot: str) -> np.ndarray:
+        a = self.ix.robots[robot].qpos
+        return self.data.qpos[a + 3:a + 7]
+
+    def _classify(self) -> Outcome:
+        """State of this instant; Success, Flip Over and Lateral are absorbing."""
+        if self._states_absorbed():
+            return self._states[-1]
+        d, ix, g = self.data, self.ix, self.geometry
+        for r in (FRONT, BACK):
+            if d.xmat[ix.robots[r].body][8] < 0.0:  # body z axis points down
+                return Outcome.FLIP_OVER
+        f = ix.robots[FRONT]
+        rear, nose = d.site_xpos[f.rear_end], d.site_xpos[f.front_end]
+        if g.kind != "flat" and rear[0] > g.edge_x + 0.005 and rear[2] > g.top_z - 0.005:
+            return Outcome.SUCCESS
+        yaw1 = abs(quat_to_euler(self._quat(FRONT))[2])
+        self._lateral_count = self._lateral_count + 1 if yaw1 > self.config.lateral_yaw_rad else 0
+        if self._lateral_count >= self.config.lateral_hold_actions:
+            return Outcome.LATERAL
+        if g.kind != "flat" and nose[0] > g.edge_x - 0.005 and nose[2] > g.top_z - 0.005:
+            return Outcome.PITCHED_UP
+        if self._magnets_on.any() or self._aligned_now():
+            return Outcome.ALIGNED
+        return Outcome.START
+
+    def _states_absorbed(self) -> bool:
+        return bool(getattr(self, "_states", None)) and self._states[-1] in ABSORBING
+
+    # --- observation ----------------------------------------------------------------
+    def _observe(self) -> np.ndarray:
+        d, ix, g = self.data, self.ix, self.geometry
+        parts = []
+        for r in (FRONT, BACK):
+            ri = ix.robots[r]
+            euler = quat_to_euler(d.qpos[ri.qpos + 3:ri.qpos + 7])
+            cranks = [(d.qpos[q] + math.pi) % (2 * math.pi) - math.pi for q in ri.crank_qpos]
+            parts += [d.qpos[ri.qpos:ri.qpos + 3], d.qvel[ri.dof:ri.dof + 3], euler, cranks]
+        foot = g.foot_x if math.isfinite(g.foot_x) else 0.0
+        parts.append([OBSTACLE_CODES[g.kind], g.size, foot])
+        parts.append([*self._magnets_on.astype(float), float(ix.tether_attached()), self._tether_level])
+        return np.concatenate([np.ravel(p) for p in parts]).astype(np.float32)
+
+    # --- initial states -------------------------------------------------------------
+    def _start_state(self, start: str) -> None:
+        c, rng, ix, d = self.config, self._rng, self.ix, self.data
+        z0 = self.design.robot.leg_length_m + 0.001
+        length = self.design.robot.body_length_m
+        if start == "train":
+            n = c.start_noise_m
+            ix.place(d, FRONT, *rng.uniform(-n, n, 2), z0, yaw=rng.uniform(-0.05, 0.05))
+            ix.place(d, BACK, -0.3 + rng.uniform(-n, n), rng.uniform(-n, n), z0, yaw=rng.uniform(-0.05, 0.05))
+        elif start == "I":
+            x2, y2 = c.back_start_xy_m
+            r, beta = rng.uniform(0.0, c.start_noise_m), rng.uniform(0.0, 2 * math.pi)
+            yaw = (math.atan2(y2, x2) % (2 * math.pi)) - math.pi + rng.uniform(-1, 1) * c.start_yaw_noise_rad
+            ix.place(d, FRONT, 0.0, 0.0, z0)
+            ix.place(d, BACK, x2 + r * math.cos(beta), y2 + r * math.sin(beta), z0, yaw=yaw)
+        elif start in ("II", "III"):
+            self._aligned_start(start, z0, length)
+
+    def _aligned_start(self, start: str, z0: float, length: float) -> None:
+        """Aligned pair with magnets engaged; for III the front robot already pitched up."""
+        ix, d, g, rng = self.ix, self.data, self.geometry, self._rng
+        edge = g.foot_x if math.isfinite(g.foot_x) else 0.5
+        n = self.config.start_noise_m
+        gap = 2 * self._magnet_inset() + 0.001  # shells this far apart: magnets touch
+        if start == "II":
+            x1 = edge - 0.15 + rng.uniform(-n, n)
+            ix.place(d, FRONT, x1, rng.uniform(-n / 2, n / 2), z0, yaw=rng.uniform(-0.05, 0.05))
+            ix.place(d, BACK, x1 - length - gap, d.qpos[ix.robots[FRONT].qpos + 1], z0, yaw=0.0)
+        else:
+            h = g.top_z
+            pitch = -math.asin(min(0.95, (h + 0.004) / length)) if g.kind == "step" else -g.size
+            # nose resting on the edge, hind legs on the floor
+            x1 = edge - 0.5 * length * math.cos(pitch) - 0.004
+            z1 = z0 + 0.5 * length * math.sin(-pitch)
+            q = np.array([math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0])
+            a = ix.robots[FRONT].qpos
+            ix.place(d, FRONT, x1, rng.uniform(-n / 2, n / 2), z1)
+            d.qpos[a + 3:a + 7] = q
+            rear_x = x1 - 0.5 * length * math.cos(pitch)
+            ix.place(d, BACK, rear_x - 0.5 * length - gap, d.qpos[a + 1], z0)
+            ix.attach_tether(True)
+        # magnets engaged from the start, pulled together for a moment before control
+        for k in range(2):
+            ix.set_magnet(d, k, 1.0)
+        self._magnets_on[:] = True
+        mujoco.mj_step(self.model, d, nstep=10)
+        for k in range(2):
+            ix.set_magnet(d, k, 0.0)
+        d.time = 0.0
+
+    def _magnet_inset(self) -> float:
+        from roach_design.design import MAGNET_RADIUS_M
+
+        return MAGNET_RADIUS_M / 2  # magnets stand proud of the shell by half a radius
+
+
+def make_env(design: Design, seed: int | None = None, **config: Any) -> ClimbEnv:
+    return ClimbEnv(design, replace(EnvConfig(), **config), seed=seed)

@@ -1,0 +1,52 @@
+"""A hand-written climber of the three primitives, in the spirit of Casarez & Fearing 2016.
+
+It reads only the environment's observation, so it plugs in wherever a policy does:
+
+* I, align: both robots run forward, each steering its heading towards the channel's
+  centre line; the back robot runs faster until the magnets engage; magnets always asked on.
+* II, pitch up: once the tether is clipped on (front robot touched the step) the winch
+  pulls with a tension that falls as the front robot's nose-up pitch nears a target, so
+  the pull raises the nose without flipping the robot over backwards.
+* III, push: the back robot keeps running into the front robot's rear; after the
+  environment releases every connection the front robot runs on along the top.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# observation layout (see roach_design.env)
+X1, Y1, PITCH1, YAW1 = 0, 1, 7, 8
+X2, Y2, YAW2 = 11, 12, 19
+TETHER_ATTACHED = 27
+MAGNETS = (25, 26)
+
+
+@dataclass(frozen=True)
+class ScriptedClimber:
+    speed: float = 1.0
+    catch_up: float = 0.25  # the back robot's extra speed while not yet aligned
+    steer_gain: float = 1.5  # wheel-speed difference per radian of heading error
+    centre_gain: float = 4.0  # heading error per metre off the centre line
+    pitch_target_rad: float = 0.75  # nose-up pitch where the winch stops pulling
+    tension_gain: float = 3.0
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        aligned = obs[MAGNETS[0]] > 0.5 or obs[MAGNETS[1]] > 0.5
+        front = self._drive(obs[YAW1], obs[Y1], self.speed)
+        back_speed = self.speed if aligned else min(1.0, self.speed + self.catch_up)
+        back = self._drive(obs[YAW2], obs[Y2], back_speed)
+        tension = 0.0
+        if obs[TETHER_ATTACHED] > 0.5:
+            nose_up = -obs[PITCH1]
+            tension = float(np.clip(self.tension_gain * (self.pitch_target_rad - nose_up), 0.0, 1.0))
+        return np.array([*front, *back, tension, 1.0, 1.0], dtype=np.float32)
+
+    __call__ = act
+
+    def _drive(self, yaw: float, y: float, speed: float) -> tuple[float, float]:
+        error = yaw + self.centre_gain * y  # want yaw = -centre_gain * y
+        turn = self.steer_gain * error
+        return float(np.clip(speed + turn, -1, 1)), float(np.clip(speed - turn, -1, 1))
