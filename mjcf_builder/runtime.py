@@ -6,12 +6,13 @@ rules for what a connection may do live next to the model that implements them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from mjcf_builder.robot import POSITIONS, SIDES
+from mjcf_builder.robot import LEG_SEGMENTS, POSITIONS, SIDES
 from mjcf_builder.scene import BACK, FRONT, MAGNET_SIDES, NAMES
 
 ROBOTS = (FRONT, BACK)
@@ -38,7 +39,7 @@ class SceneIndex:
         self.robots: dict[str, RobotIndex] = {}
         for r in ROBOTS:
             jid = model.joint(NAMES.freejoint(r)).id
-            legs = [model.geom(f"{r}/leg_{s}_{p}_{i}").id for s in SIDES for p in POSITIONS for i in range(4)]
+            legs = [model.geom(f"{r}/leg_{s}_{p}_{i}").id for s in SIDES for p in POSITIONS for i in range(LEG_SEGMENTS)]
             self.robots[r] = RobotIndex(
                 qpos=int(model.jnt_qposadr[jid]), dof=int(model.jnt_dofadr[jid]),
                 body=model.body(NAMES.chassis(r)).id,
@@ -53,6 +54,7 @@ class SceneIndex:
             (model.geom(NAMES.magnet_geom(FRONT, s)).id, model.geom(NAMES.magnet_geom(BACK, s)).id)
             for s in MAGNET_SIDES
         )
+        self._magnet_radii = tuple(float(model.geom_size[a, 0] + model.geom_size[b, 0]) for a, b in self.magnet_geoms)
         self.tether = model.actuator(NAMES.tether_actuator).id
         self.tether_tendon = model.tendon(NAMES.tether_tendon).id
         self.floor = model.geom("floor").id
@@ -62,11 +64,11 @@ class SceneIndex:
     # --- connections ---------------------------------------------------------------
     def set_magnet(self, data: mujoco.MjData, which: int, level: float) -> None:
         """Magnet ``which`` (0 left, 1 right) at ``level`` in [0, 1] of its pull force."""
-        data.ctrl[self.magnets[which]] = float(np.clip(level, 0.0, 1.0))
+        data.ctrl[self.magnets[which]] = min(max(float(level), 0.0), 1.0)
 
     def set_tether(self, data: mujoco.MjData, level: float) -> None:
         """Winch tension as a fraction in [0, 1] of the maximum; never pushes."""
-        data.ctrl[self.tether] = float(np.clip(level, 0.0, 1.0))
+        data.ctrl[self.tether] = min(max(float(level), 0.0), 1.0)
 
     def attach_tether(self, attached: bool) -> None:
         """Clip the rope on (taut at its length) or release it entirely.
@@ -82,8 +84,8 @@ class SceneIndex:
     def magnet_gap(self, data: mujoco.MjData, which: int) -> float:
         """Surface gap between the two magnets of pair ``which`` (negative when pressed)."""
         a, b = self.magnet_geoms[which]
-        d = np.linalg.norm(data.geom_xpos[a] - data.geom_xpos[b])
-        return float(d - self.model.geom_size[a, 0] - self.model.geom_size[b, 0])
+        dx, dy, dz = data.geom_xpos[a] - data.geom_xpos[b]
+        return math.sqrt(dx * dx + dy * dy + dz * dz) - self._magnet_radii[which]
 
     def tether_length(self, data: mujoco.MjData) -> float:
         return float(data.ten_length[self.tether_tendon])
@@ -101,13 +103,13 @@ def _has_geom(model: mujoco.MjModel, name: str) -> bool:
 
 
 def has_warning(data: mujoco.MjData) -> bool:
-    return any(w.number > 0 for w in data.warning)
+    return bool(data.warning.number.any())  # one array read; per-warning access is 70 us
 
 
-def quat_to_euler(q: np.ndarray) -> np.ndarray:
+def quat_to_euler(q: np.ndarray) -> tuple[float, float, float]:
     """(w, x, y, z) to roll, pitch, yaw in radians (z-y-x convention)."""
-    w, x, y, z = q
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([roll, pitch, yaw])
+    w, x, y, z = (float(v) for v in q)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(min(max(2 * (w * y - z * x), -1.0), 1.0))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw

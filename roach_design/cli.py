@@ -54,5 +54,31 @@ def design_cmd(design_path: str | None) -> None:
     click.echo(_load_design(design_path).to_toml(), nl=False)
 
 
+@main.group()
+def bench() -> None:
+    """Speed and memory benchmarks (ratios measured in one run)."""
+
+
+@bench.command("sim")
+@click.option("--actions", default=5000, show_default=True, help="actions in the sampled batch")
+@click.option("--workers", default=2, show_default=True, help="worker processes")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="print one JSON object")
+def bench_sim_cmd(actions: int, workers: int, seed: int, as_json: bool) -> None:
+    """Raw mj_step vs environment sampling throughput with a policy in the loop."""
+    import json
+
+    from roach_design.bench import bench_sim
+
+    res = bench_sim(actions, workers, seed)
+    if as_json:
+        click.echo(json.dumps(res))
+        return
+    click.echo(f"raw mj_step      {res['raw_steps_per_s']:>10,.0f} physics steps/s ({workers} workers)")
+    click.echo(f"env + policy     {res['env_steps_per_s']:>10,.0f} physics steps/s")
+    click.echo(f"ratio            {res['ratio']:>10.2f}   (target >= 0.8)")
+    click.echo(f"5,000-action batch {res['batch_wall_s_per_5000_actions']:8.2f} s   (target < 3 s)")
+
+
 if __name__ == "__main__":
     main()

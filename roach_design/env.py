@@ -144,6 +144,7 @@ class ClimbEnv:
         self._rng = np.random.default_rng(seed)
         self._terms = self.config.enabled_terms
         self._t = 0
+        self._states: list[Outcome] = []
         self._obs = np.zeros(OBS_DIM, np.float32)
 
     # --- public interface -----------------------------------------------------------
@@ -158,9 +159,10 @@ class ClimbEnv:
         self._tether_level = 0.0
         self._lateral_count = 0
         self._t = 0
+        self._states: list[Outcome] = []
         self._start_state(self.config.start)
         mujoco.mj_forward(m, d)
-        self._prev_xy = self._positions()
+        self._measure()
         self.state = self._classify()
         self._states = [self.state]
         self._obs = self._observe()
@@ -169,6 +171,8 @@ class ClimbEnv:
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         m, d, ix = self.model, self.data, self.ix
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        if a.shape != (ACT_DIM,):
+            raise ValueError(f"action must have shape ({ACT_DIM},), got {a.shape}")
         if not self.config.connections:
             a[4:] = 0.0
         speed = self.design.robot.motor_speed_max_rad_s
@@ -185,6 +189,7 @@ class ClimbEnv:
             info.update(termination="unstable", outcome=str(self.state), reward_terms={}, states=list(self._states))
             mujoco.mj_resetData(m, d)  # never hand NaN to the caller
             return self._obs.copy(), 0.0, True, False, info
+        self._measure()
         terms = self._reward_terms(before)
         reward = float(sum(terms.values()))
         self._update_release()
@@ -206,14 +211,24 @@ class ClimbEnv:
     def states_visited(self) -> list[Outcome]:
         return list(self._states)
 
+    def _measure(self) -> None:
+        """Quantities of this instant that rules, rewards and observations share."""
+        d, ix = self.data, self.ix
+        self._euler = {r: quat_to_euler(self._quat(r)) for r in (FRONT, BACK)}
+        self._gaps = (ix.magnet_gap(d, 0), ix.magnet_gap(d, 1))
+        f, b = ix.robots[FRONT].body, ix.robots[BACK].body
+        rel = d.xpos[b] - d.xpos[f]
+        heading = d.xmat[f]  # row-major 3x3: the body x axis is its first column
+        self._behind = float(rel[0] * heading[0] + rel[1] * heading[3] + rel[2] * heading[6]) < 0.0
+        self._aligned = self._behind and min(self._gaps) < self.design.magnets.activation_range_m
+
     # --- connections ----------------------------------------------------------------
     def _apply_connections(self, a: np.ndarray) -> None:
         ix, d = self.ix, self.data
-        behind = self._back_is_behind()
         rng = self.design.magnets.activation_range_m
         for k in range(2):
             ask = a[5 + k] > 0.0 and not self._released
-            self._magnets_on[k] = bool(ask and behind and ix.magnet_gap(d, k) < rng)
+            self._magnets_on[k] = bool(ask and self._behind and self._gaps[k] < rng)
             ix.set_magnet(d, k, a[5 + k] if self._magnets_on[k] else 0.0)
         if not self._released and not ix.tether_attached() and self._front_touches_obstacle():
             ix.attach_tether(True)
@@ -233,25 +248,21 @@ class ClimbEnv:
                 self.ix.set_magnet(self.data, k, 0.0)
             self._magnets_on[:] = False
 
-    def _back_is_behind(self) -> bool:
-        f, b = self.ix.robots[FRONT], self.ix.robots[BACK]
-        rel = self.data.xpos[b.body] - self.data.xpos[f.body]
-        heading = self.data.xmat[f.body].reshape(3, 3)[:, 0]
-        return float(rel @ heading) < 0.0
-
     def _front_touches_obstacle(self) -> bool:
-        obstacle = self.ix.obstacle
-        if obstacle < 0:
+        if self.ix.obstacle < 0 or self.data.ncon == 0:
             return False
-        for c in self.data.contact[: self.data.ncon]:
-            if (c.geom1 == obstacle and c.geom2 in self._front_geoms) or (
-                    c.geom2 == obstacle and c.geom1 in self._front_geoms):
-                return True
-        return False
+        nose_x = self.data.site_xpos[self.ix.robots[FRONT].front_end][0]
+        if nose_x < self.geometry.foot_x - 0.05:  # nowhere near: skip the contact scan
+            return False
+        pairs = self.data.contact.geom
+        hit = (pairs[:, 0] == self.ix.obstacle) & self._front_geoms[pairs[:, 1]]
+        hit |= (pairs[:, 1] == self.ix.obstacle) & self._front_geoms[pairs[:, 0]]
+        return bool(hit.any())
 
-    def _robot_geom_ids(self, robot: str) -> frozenset[int]:
-        body_ids = {b for b in range(self.model.nbody) if self.model.body(b).name.startswith(f"{robot}/")}
-        return frozenset(g for g in range(self.model.ngeom) if self.model.geom_bodyid[g] in body_ids)
+    def _robot_geom_ids(self, robot: str) -> np.ndarray:
+        """Boolean mask over geoms: True for the geoms of ``robot``."""
+        body_ids = [b for b in range(self.model.nbody) if self.model.body(b).name.startswith(f"{robot}/")]
+        return np.isin(self.model.geom_bodyid, body_ids)
 
     # --- rewards --------------------------------------------------------------------
     def _positions(self) -> np.ndarray:
@@ -262,7 +273,7 @@ class ClimbEnv:
         w = self.config.weights
         vel = (self._positions() - before) / CONTROL_DT_S  # mean velocity over the action
         (x1, y1), (x2, y2) = self._positions()
-        yaw1 = quat_to_euler(self._quat(FRONT))[2]
+        yaw1 = self._euler[FRONT][2]
         d = self.data
         f = self.ix.robots[FRONT]
         values = {
@@ -278,8 +289,7 @@ class ClimbEnv:
 
     def _aligned_now(self) -> bool:
         """The paper's r_align: back robot behind and within the activation range."""
-        rng = self.design.magnets.activation_range_m
-        return self._back_is_behind() and min(self.ix.magnet_gap(self.data, k) for k in range(2)) < rng
+        return self._aligned
 
     # --- outcome states -------------------------------------------------------------
     def _quat(self, robot: str) -> np.ndarray:
@@ -298,7 +308,7 @@ class ClimbEnv:
         rear, nose = d.site_xpos[f.rear_end], d.site_xpos[f.front_end]
         if g.kind != "flat" and rear[0] > g.edge_x + 0.005 and rear[2] > g.top_z - 0.005:
             return Outcome.SUCCESS
-        yaw1 = abs(quat_to_euler(self._quat(FRONT))[2])
+        yaw1 = abs(self._euler[FRONT][2])
         self._lateral_count = self._lateral_count + 1 if yaw1 > self.config.lateral_yaw_rad else 0
         if self._lateral_count >= self.config.lateral_hold_actions:
             return Outcome.LATERAL
@@ -309,21 +319,21 @@ class ClimbEnv:
         return Outcome.START
 
     def _states_absorbed(self) -> bool:
-        return bool(getattr(self, "_states", None)) and self._states[-1] in ABSORBING
+        return bool(self._states) and self._states[-1] in ABSORBING
 
     # --- observation ----------------------------------------------------------------
     def _observe(self) -> np.ndarray:
         d, ix, g = self.data, self.ix, self.geometry
-        parts = []
-        for r in (FRONT, BACK):
-            ri = ix.robots[r]
-            euler = quat_to_euler(d.qpos[ri.qpos + 3:ri.qpos + 7])
-            cranks = [(d.qpos[q] + math.pi) % (2 * math.pi) - math.pi for q in ri.crank_qpos]
-            parts += [d.qpos[ri.qpos:ri.qpos + 3], d.qvel[ri.dof:ri.dof + 3], euler, cranks]
-        foot = g.foot_x if math.isfinite(g.foot_x) else 0.0
-        parts.append([OBSTACLE_CODES[g.kind], g.size, foot])
-        parts.append([*self._magnets_on.astype(float), float(ix.tether_attached()), self._tether_level])
-        return np.concatenate([np.ravel(p) for p in parts]).astype(np.float32)
+        o = np.empty(OBS_DIM, np.float32)
+        for i, r in enumerate((FRONT, BACK)):
+            ri, k = ix.robots[r], 11 * i
+            o[k:k + 3] = d.qpos[ri.qpos:ri.qpos + 3]
+            o[k + 3:k + 6] = d.qvel[ri.dof:ri.dof + 3]
+            o[k + 6:k + 9] = self._euler[r]
+            o[k + 9:k + 11] = (d.qpos[list(ri.crank_qpos)] + math.pi) % (2 * math.pi) - math.pi
+        o[22:25] = (OBSTACLE_CODES[g.kind], g.size, g.foot_x if math.isfinite(g.foot_x) else 0.0)
+        o[25:29] = (self._magnets_on[0], self._magnets_on[1], ix.tether_attached(), self._tether_level)
+        return o
 
     # --- initial states -------------------------------------------------------------
     def _start_state(self, start: str) -> None:

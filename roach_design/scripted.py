@@ -33,6 +33,9 @@ class ScriptedClimber:
     pitch_target_rad: float = 0.75  # nose-up pitch where the winch stops pulling
     tension_gain: float = 3.0
 
+    def start_path(self, seed: int) -> None:
+        """Deterministic: nothing to seed."""
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         aligned = obs[MAGNETS[0]] > 0.5 or obs[MAGNETS[1]] > 0.5
         front = self._drive(obs[YAW1], obs[Y1], self.speed)
@@ -41,12 +44,12 @@ class ScriptedClimber:
         tension = 0.0
         if obs[TETHER_ATTACHED] > 0.5:
             nose_up = -obs[PITCH1]
-            tension = float(np.clip(self.tension_gain * (self.pitch_target_rad - nose_up), 0.0, 1.0))
+            tension = min(max(self.tension_gain * (self.pitch_target_rad - float(nose_up)), 0.0), 1.0)
         return np.array([*front, *back, tension, 1.0, 1.0], dtype=np.float32)
 
     __call__ = act
 
     def _drive(self, yaw: float, y: float, speed: float) -> tuple[float, float]:
-        error = yaw + self.centre_gain * y  # want yaw = -centre_gain * y
+        error = float(yaw) + self.centre_gain * float(y)  # want yaw = -centre_gain * y
         turn = self.steer_gain * error
-        return float(np.clip(speed + turn, -1, 1)), float(np.clip(speed - turn, -1, 1))
+        return min(max(speed + turn, -1.0), 1.0), min(max(speed - turn, -1.0), 1.0)

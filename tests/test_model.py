@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjcf_builder.robot import POSITIONS, SIDES
+from mjcf_builder.robot import LEG_SEGMENTS, POSITIONS, SIDES
 from mjcf_builder.runtime import has_warning, quat_to_euler
 from mjcf_builder.scene import Scene
 from roach_design.design import Design, bounds, clamp_to_bounds, field_info, numeric_paths
@@ -67,7 +67,7 @@ def _leg_loads(sim, robot: str) -> dict[tuple[str, str], tuple[float, float]]:
     out = {}
     for side in SIDES:
         for pos in POSITIONS:
-            gids = {m.geom(f"{robot}/leg_{side}_{pos}_{i}").id for i in range(4)}
+            gids = {m.geom(f"{robot}/leg_{side}_{pos}_{i}").id for i in range(LEG_SEGMENTS)}
             force = 0.0
             for j, c in enumerate(d.contact[:d.ncon]):
                 if c.geom1 in gids or c.geom2 in gids:

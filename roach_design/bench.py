@@ -1,0 +1,40 @@
+"""Benchmarks: throughput targets live here, not in timed tests (shared, noisy machines)."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from roach_design.design import Design
+from roach_design.env import FRAME_SKIP, EnvConfig
+from roach_design.sampling import Sampler
+
+
+def bench_sim(n_actions: int = 5000, workers: int = 2, seed: int = 0, design: Design | None = None) -> dict[str, Any]:
+    """Raw mj_step throughput vs the environment's, policy in the loop, same model and cores."""
+    import torch
+
+    from policies.networks import GaussianMLPPolicy, PolicySnapshot, RunningNorm
+    from roach_design.env import ACT_DIM, OBS_DIM
+
+    torch.manual_seed(seed)
+    actor = PolicySnapshot.from_policy(GaussianMLPPolicy(OBS_DIM, ACT_DIM), RunningNorm(OBS_DIM))
+    design = design or Design()
+    with Sampler(design, EnvConfig(start="train"), n_workers=workers) as sampler:
+        sampler.collect(actor, 200, seed=seed + 99)  # warm up: models built, code paths hot
+        raw = sampler.raw_throughput(n_actions * FRAME_SKIP // workers, seed=seed)
+        t0 = time.perf_counter()
+        paths = sampler.collect(actor, n_actions, seed=seed)
+        wall = time.perf_counter() - t0
+    actions = sum(p.length for p in paths)
+    env_rate = actions * FRAME_SKIP / wall
+    return {
+        "workers": workers,
+        "raw_steps_per_s": raw,
+        "env_steps_per_s": env_rate,
+        "ratio": env_rate / raw,
+        "batch_actions": actions,
+        "batch_wall_s": wall,
+        "batch_wall_s_per_5000_actions": wall * 5000 / actions,
+        "paths": len(paths),
+    }

@@ -1,0 +1,224 @@
+"""Episodes on both cores: persistent worker processes, only plain data crossing.
+
+A worker builds its environment from the (picklable, frozen) Design and EnvConfig and
+keeps it; the parent sends an *actor* (any picklable object with ``start_path(seed)``
+and ``act(obs) -> action``; a policy snapshot of numpy weights, or the scripted
+climber) and gets numpy arrays back. Every path's seed is derived from the caller's seed
+and the path's position, so results do not depend on which worker ran what.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from roach_design.design import Design
+from roach_design.env import ClimbEnv, EnvConfig
+
+
+class Actor(Protocol):
+    def start_path(self, seed: int) -> None: ...
+
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+
+def path_seed(seed: int, *index: int) -> int:
+    """A 63-bit seed for one path, from the run's seed and the path's index."""
+    return int(np.random.SeedSequence([seed, *index]).generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+@dataclass
+class Path:
+    """One episode: arrays over its actions, plus the environment's final info."""
+
+    seed: int
+    obs: np.ndarray  # (T + 1, obs_dim): includes the observation after the last action
+    actions: np.ndarray  # (T, act_dim)
+    rewards: np.ndarray  # (T,)
+    terminated: bool
+    info: dict[str, Any] = field(default_factory=dict)
+    initial_state: dict[str, float] = field(default_factory=dict)
+    max_abs_roll_rad: float = 0.0
+    max_abs_pitch_rad: float = 0.0
+    time_to_success_s: float | None = None
+
+    @property
+    def length(self) -> int:
+        return len(self.rewards)
+
+
+def run_path(env: ClimbEnv, actor: Actor, seed: int, keep_arrays: bool = True) -> Path:
+    obs, _ = env.reset(seed=seed)
+    actor.start_path(seed)
+    ix = env.ix
+    f, b = ix.robots["front"], ix.robots["back"]
+    initial = {"front_x_m": float(obs[0]), "front_y_m": float(obs[1]), "front_yaw_rad": float(obs[8]),
+               "back_x_m": float(obs[11]), "back_y_m": float(obs[12]), "back_yaw_rad": float(obs[19])}
+    del f, b
+    observations, actions, rewards = [obs], [], []
+    roll = pitch = 0.0
+    while True:
+        a = np.asarray(actor.act(obs), dtype=np.float32)
+        obs, r, terminated, truncated, info = env.step(a)
+        if keep_arrays:
+            observations.append(obs)
+            actions.append(a)
+        rewards.append(r)
+        roll, pitch = max(roll, abs(float(obs[6]))), max(pitch, abs(float(obs[7])))
+        if terminated or truncated:
+            break
+    success_t = info["time_s"] if info.get("termination") == "success" else None
+    return Path(
+        seed=seed,
+        obs=np.asarray(observations, np.float32) if keep_arrays else np.zeros((0, env.obs_dim), np.float32),
+        actions=np.asarray(actions, np.float32) if keep_arrays else np.zeros((0, env.act_dim), np.float32),
+        rewards=np.asarray(rewards, np.float32), terminated=bool(terminated),
+        info={k: v for k, v in info.items() if k in ("termination", "outcome", "states", "time_s")},
+        initial_state=initial, max_abs_roll_rad=roll, max_abs_pitch_rad=pitch, time_to_success_s=success_t,
+    )
+
+
+# --- worker side ---------------------------------------------------------------------
+def _worker(conn, design: Design, config: EnvConfig) -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)  # one torch thread per sampling worker
+    except ImportError:  # pragma: no cover - torch is a dependency, but workers do not need it
+        pass
+    envs: dict[tuple[Design, EnvConfig], ClimbEnv] = {}
+
+    def env_for(d: Design, c: EnvConfig) -> ClimbEnv:
+        key = (d, c)
+        if key not in envs:
+            if len(envs) > 8:
+                envs.clear()
+            envs[key] = ClimbEnv(d, c)
+        return envs[key]
+
+    while True:
+        msg = conn.recv()
+        kind = msg[0]
+        try:
+            if kind == "close":
+                conn.close()
+                return
+            if kind == "paths":  # collect whole paths until at least n actions
+                _, actor, n_actions, seeds = msg
+                env = env_for(design, config)
+                out, count, k = [], 0, 0
+                while count < n_actions:
+                    p = run_path(env, actor, seeds[k])
+                    out.append(p)
+                    count += p.length
+                    k += 1
+                conn.send(("ok", out))
+            elif kind == "episodes":  # evaluation: given seeds, maybe another design/config
+                _, actor, seeds, d, c, keep = msg
+                env = env_for(d or design, c or config)
+                conn.send(("ok", [run_path(env, actor, s, keep_arrays=keep) for s in seeds]))
+            elif kind == "raw":  # raw mj_step throughput on this worker's model
+                _, n_steps, seed = msg
+                conn.send(("ok", _raw_steps(env_for(design, config), n_steps, seed)))
+            else:
+                conn.send(("error", f"unknown command {kind!r}"))
+        except Exception as exc:  # report, never hang the parent
+            import traceback
+
+            conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+
+
+def _raw_steps(env: ClimbEnv, n_steps: int, seed: int) -> tuple[int, float]:
+    """Plain mj_step with random motor commands held for 20 steps: the ceiling."""
+    import mujoco
+
+    rng = np.random.default_rng(seed)
+    m, d = env.model, env.data
+    env.reset(seed=seed)
+    motors = [a for r in env.ix.robots.values() for a in r.motors]
+    speed = env.design.robot.motor_speed_max_rad_s
+    t0 = time.perf_counter()
+    done = 0
+    while done < n_steps:
+        d.ctrl[motors] = rng.uniform(0.3, 1.0, len(motors)) * speed
+        mujoco.mj_step(m, d, nstep=20)
+        done += 20
+    return done, time.perf_counter() - t0
+
+
+# --- parent side ---------------------------------------------------------------------
+class Sampler:
+    """A pool of ``n_workers`` processes that keep an environment each."""
+
+    def __init__(self, design: Design, config: EnvConfig | None = None, n_workers: int = 2) -> None:
+        self.design, self.config = design, config or EnvConfig()
+        self.n_workers = max(1, n_workers)
+        ctx = mp.get_context("spawn")  # no forked torch/OpenMP state in workers
+        self._conns, self._procs = [], []
+        for _ in range(self.n_workers):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_worker, args=(child, design, self.config), daemon=True)
+            proc.start()
+            child.close()
+            self._conns.append(parent)
+            self._procs.append(proc)
+
+    def _call(self, messages: list[tuple]) -> list[Any]:
+        for conn, msg in zip(self._conns, messages, strict=False):
+            conn.send(msg)
+        results = []
+        for conn, _ in zip(self._conns, messages, strict=False):
+            status, payload = conn.recv()
+            if status != "ok":
+                raise RuntimeError(f"sampling worker failed: {payload}")
+            results.append(payload)
+        return results
+
+    def collect(self, actor: Actor, n_actions: int, seed: int, iteration: int = 0) -> list[Path]:
+        """Whole paths, at least ``n_actions`` actions in all, split over the workers."""
+        per = -(-n_actions // self.n_workers)
+        max_paths = per  # a path has at least one action
+        msgs = [("paths", actor, per, [path_seed(seed, iteration, w, k) for k in range(max_paths)])
+                for w in range(self.n_workers)]
+        return [p for chunk in self._call(msgs) for p in chunk]
+
+    def episodes(self, actor: Actor, seeds: list[int], design: Design | None = None,
+                 config: EnvConfig | None = None, keep_arrays: bool = False) -> list[Path]:
+        """One episode per seed, in seed order, shared round-robin over the workers."""
+        chunks = [seeds[w::self.n_workers] for w in range(self.n_workers)]
+        msgs = [("episodes", actor, chunk, design, config, keep_arrays) for chunk in chunks]
+        parts = self._call(msgs)
+        out: list[Path | None] = [None] * len(seeds)
+        for w, part in enumerate(parts):
+            for j, p in enumerate(part):
+                out[w + j * self.n_workers] = p
+        return out  # type: ignore[return-value]
+
+    def raw_throughput(self, n_steps_per_worker: int, seed: int = 0) -> float:
+        t0 = time.perf_counter()
+        res = self._call([("raw", n_steps_per_worker, seed + w) for w in range(self.n_workers)])
+        wall = time.perf_counter() - t0
+        return sum(n for n, _ in res) / wall
+
+    def close(self) -> None:
+        for conn in self._conns:
+            try:
+                conn.send(("close",))
+            except (BrokenPipeError, OSError):
+                pass
+        for proc in self._procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.kill()
+
+    def __enter__(self) -> Sampler:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
