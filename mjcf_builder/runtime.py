@@ -39,7 +39,8 @@ class SceneIndex:
         self.robots: dict[str, RobotIndex] = {}
         for r in ROBOTS:
             jid = model.joint(NAMES.freejoint(r)).id
-            legs = [model.geom(f"{r}/leg_{s}_{p}_{i}").id for s in SIDES for p in POSITIONS for i in range(LEG_SEGMENTS)]
+            legs = [model.geom(f"{r}/leg_{s}_{p}_{i}").id
+                    for s in SIDES for p in POSITIONS for i in range(LEG_SEGMENTS)]
             self.robots[r] = RobotIndex(
                 qpos=int(model.jnt_qposadr[jid]), dof=int(model.jnt_dofadr[jid]),
                 body=model.body(NAMES.chassis(r)).id,

@@ -54,6 +54,61 @@ def design_cmd(design_path: str | None) -> None:
     click.echo(_load_design(design_path).to_toml(), nl=False)
 
 
+def _actor(policy_dir: str | None, controller: str | None, design: Design):
+    if (policy_dir is None) == (controller is None):
+        raise click.UsageError("give exactly one of --policy DIR or --controller scripted")
+    if controller is not None:
+        if controller != "scripted":
+            raise DesignError("--controller", controller, "scripted")
+        from roach_design.scripted import ScriptedClimber
+
+        return ScriptedClimber()
+    from policies.checkpoint import load_actor
+
+    return load_actor(policy_dir, design)
+
+
+@main.command("evaluate")
+@click.option("--policy", "policy_dir", type=click.Path(), help="checkpoint folder of a trained policy")
+@click.option("--controller", type=str, help="a built-in controller: scripted")
+@click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML (default: paper design)")
+@click.option("--scenario", default="full", show_default=True, help="full, I, II or III")
+@click.option("--obstacle", default=None, help="step:0.05 (m) or slope:30 (deg) or flat; default: the design's")
+@click.option("--start-x", type=float, default=None, help="primitive I: back robot's x2 (m)")
+@click.option("--start-y", type=float, default=None, help="primitive I: back robot's y2 (m)")
+@click.option("--episodes", default=100, show_default=True)
+@click.option("--horizon", type=float, default=None, help="seconds (default 30 full, 10 I, 15 II/III)")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--workers", default=2, show_default=True)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, help="folder for the results")
+@click.option("--json", "as_json", is_flag=True, help="print the summary as JSON")
+def evaluate_cmd(policy_dir, controller, design_path, scenario, obstacle, start_x, start_y, episodes, horizon,
+                 seed, workers, out_dir, as_json) -> None:
+    """Run seeded episodes on both cores: outcomes, success rate, transition probabilities."""
+    import json
+
+    from roach_design.evaluation import evaluate, write_result
+
+    design = _load_design(design_path)
+    actor = _actor(policy_dir, controller, design)
+    start_xy = None
+    if start_x is not None or start_y is not None:
+        start_xy = (start_x if start_x is not None else -0.3, start_y if start_y is not None else 0.0)
+    result = evaluate(actor, design, scenario, episodes, seed, horizon, obstacle, start_xy, workers)
+    if out_dir:
+        write_result(result, out_dir)
+    s = result.summary
+    if as_json:
+        click.echo(json.dumps(s))
+        return
+    lo, hi = s["success_ci95"]
+    click.echo(f"{scenario} on {s['obstacle']}: success {s['success_rate']:.1%} "
+               f"(95% CI {lo:.1%} to {hi:.1%}) over {s['episodes']} episodes")
+    for state, frac in s["outcome_fractions"].items():
+        if frac:
+            click.echo(f"  {state:<11} {frac:6.1%}")
+
+
 @main.group()
 def bench() -> None:
     """Speed and memory benchmarks (ratios measured in one run)."""

@@ -230,7 +230,8 @@ class ClimbEnv:
             ask = a[5 + k] > 0.0 and not self._released
             self._magnets_on[k] = bool(ask and self._behind and self._gaps[k] < rng)
             ix.set_magnet(d, k, a[5 + k] if self._magnets_on[k] else 0.0)
-        if not self._released and not ix.tether_attached() and self._front_touches_obstacle():
+        if (self.config.connections and not self._released and not ix.tether_attached()
+                and self._front_touches_obstacle()):
             ix.attach_tether(True)
         self._tether_level = float(max(a[4], 0.0)) if ix.tether_attached() else 0.0
         ix.set_tether(d, self._tether_level)
@@ -312,8 +313,14 @@ class ClimbEnv:
         self._lateral_count = self._lateral_count + 1 if yaw1 > self.config.lateral_yaw_rad else 0
         if self._lateral_count >= self.config.lateral_hold_actions:
             return Outcome.LATERAL
-        if g.kind != "flat" and nose[0] > g.edge_x - 0.005 and nose[2] > g.top_z - 0.005:
-            return Outcome.PITCHED_UP
+        if g.kind != "flat":
+            # hysteresis: entering needs the nose over the edge, leaving needs a clear drop,
+            # so a nose bobbing at the edge does not count as many fall-backs
+            was_up = bool(self._states) and self._states[-1] == Outcome.PITCHED_UP
+            up = nose[0] > g.edge_x - 0.005 and nose[2] > g.top_z - 0.005
+            still_up = nose[0] > g.edge_x - 0.03 and nose[2] > g.top_z - 0.02
+            if up or (was_up and still_up):
+                return Outcome.PITCHED_UP
         if self._magnets_on.any() or self._aligned_now():
             return Outcome.ALIGNED
         return Outcome.START

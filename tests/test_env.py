@@ -1,0 +1,180 @@
+"""The climbing environment: interface, rewards, connection rules, outcomes, determinism."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from roach_design.design import Design
+from roach_design.env import ACT_DIM, OBS_DIM, ClimbEnv, EnvConfig, Outcome
+from roach_design.evaluation import evaluate, wilson_interval
+from roach_design.sampling import Sampler, run_path
+from roach_design.scripted import ScriptedClimber
+
+ZERO = np.zeros(ACT_DIM, np.float32)
+
+
+class Constant:
+    def __init__(self, action) -> None:
+        self.action = np.asarray(action, np.float32)
+
+    def start_path(self, seed: int) -> None:
+        pass
+
+    def act(self, obs):
+        return self.action
+
+
+def run(env: ClimbEnv, actor, seed: int = 0, limit: int = 10_000):
+    obs, _ = env.reset(seed=seed)
+    actor.start_path(seed)
+    for _ in range(limit):
+        obs, r, term, trunc, info = env.step(actor.act(obs))
+        if term or trunc:
+            return obs, info
+    raise AssertionError("episode never ended")
+
+
+def test_observation_action_and_reward_terms() -> None:
+    env = ClimbEnv(Design(), EnvConfig(start="train", reward="r2"))
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (OBS_DIM,) and obs.dtype == np.float32 and info["outcome"] == "Start"
+    assert obs[0] == pytest.approx(0.0, abs=0.011) and obs[11] == pytest.approx(-0.3, abs=0.011)
+    assert obs[22:25].tolist() == pytest.approx([1.0, 0.05, 0.5])  # step, 5 cm, 0.5 m ahead
+    obs, reward, term, trunc, info = env.step(np.ones(ACT_DIM))
+    assert set(info["reward_terms"]) == {"survival", "forward", "lateral_velocity", "align", "lateral_offset"}
+    assert reward == pytest.approx(sum(info["reward_terms"].values()))
+    assert info["reward_terms"]["survival"] == 0.05
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3))
+
+
+def test_same_seed_same_trajectory_bit_for_bit() -> None:
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (40, ACT_DIM))
+    runs = []
+    for seed in (5, 5, 6):
+        env = ClimbEnv(Design(), EnvConfig(start="train"))
+        obs, _ = env.reset(seed=seed)
+        traj = [obs]
+        for a in actions:
+            obs, r, term, trunc, _ = env.step(a)
+            traj.append(np.append(obs, r))
+            if term or trunc:
+                break
+        runs.append(np.concatenate(traj))
+    assert np.array_equal(runs[0], runs[1])
+    assert runs[0].shape != runs[2].shape or not np.array_equal(runs[0], runs[2])
+
+
+def test_workers_give_the_same_episodes_as_one_process() -> None:
+    design, config = Design(), EnvConfig(start="II", horizon_actions=30)
+    seeds = [11, 12, 13]
+    env = ClimbEnv(design, config)
+    local = [run_path(env, ScriptedClimber(), s) for s in seeds]
+    with Sampler(design, config, n_workers=2) as sampler:
+        remote = sampler.episodes(ScriptedClimber(), seeds, keep_arrays=True)
+    for a, b in zip(local, remote, strict=True):
+        assert a.seed == b.seed and np.array_equal(a.obs, b.obs) and np.array_equal(a.rewards, b.rewards)
+
+
+def test_flat_stage_forces_the_connections_off() -> None:
+    env = ClimbEnv(Design(), EnvConfig(start="II", connections=False, horizon_actions=20))
+    obs, info = run(env, Constant([0.5, 0.5, 0.5, 0.5, 1, 1, 1]))
+    assert obs[25:29].tolist() == [0, 0, 0, 0] and not info["magnets"][0]
+
+
+def test_magnets_engage_only_in_range_and_when_asked() -> None:
+    asked = [0.6, 0.6, 0.6, 0.6, 0, 1, 1]
+    far = ClimbEnv(Design(), EnvConfig(start="train", horizon_actions=3))  # back robot 30 cm behind
+    obs, _ = run(far, Constant(asked))
+    assert obs[25:27].tolist() == [0, 0]
+    near = ClimbEnv(Design(), EnvConfig(start="II", horizon_actions=3))
+    obs, _ = run(near, Constant(asked))
+    assert obs[25:27].tolist() == [1, 1]
+    obs, _ = run(near, Constant([0.6, 0.6, 0.6, 0.6, 0, -1, 1]))  # magnet 1 not asked
+    assert obs[25:27].tolist() == [0, 1]
+
+
+def test_tether_clips_on_at_the_step_and_everything_releases_at_the_edge() -> None:
+    env = ClimbEnv(Design(), EnvConfig(start="II", horizon_actions=150))
+    obs, _ = env.reset(seed=0)
+    climber = ScriptedClimber()
+    assert obs[27] == 0
+    attached_at = None
+    for _ in range(150):
+        obs, r, term, trunc, info = env.step(climber.act(obs))
+        if attached_at is None and obs[27] == 1:
+            nose_x = env.data.site_xpos[env.ix.robots["front"].front_end][0]
+            attached_at = nose_x
+        if term or trunc:
+            break
+    assert attached_at is not None and attached_at > 0.5 - 0.02  # at the step face, not before
+    assert info["termination"] == "success"
+    assert obs[25:29].tolist() == [0, 0, 0, 0] and not env.ix.tether_attached()
+
+
+def test_each_outcome_is_reached_by_a_scripted_motion() -> None:
+    # Start: nobody moves
+    _, info = run(ClimbEnv(Design(), EnvConfig(start="train", horizon_actions=10)), Constant(ZERO))
+    assert info["outcome"] == "Start" and info["termination"] == "horizon"
+    # Aligned: primitive II's start, magnets held, legs still
+    _, info = run(ClimbEnv(Design(), EnvConfig(start="II", horizon_actions=10)), Constant([0, 0, 0, 0, 0, 1, 1]))
+    assert info["outcome"] == "Aligned"
+    # Pitched Up then Success: the scripted climber from primitive III's start
+    _, info = run(ClimbEnv(Design(), EnvConfig(start="III", horizon_actions=150)), ScriptedClimber())
+    assert info["states"][0] == "Pitched Up" and info["outcome"] == "Success" and info["termination"] == "success"
+    # Lateral: the front robot spins in place
+    _, info = run(ClimbEnv(Design(), EnvConfig(start="train", horizon_actions=100)), Constant([1, -1, 0, 0, 0, 0, 0]))
+    assert info["outcome"] == "Lateral" and info["termination"] == "lateral"
+    # Flip Over: a winch far too strong, pulling flat out, throws the front robot on its back
+    strong = Design().replace(**{"tether.max_tension_n": 3.0})
+    _, info = run(ClimbEnv(strong, EnvConfig(start="III", horizon_actions=100)), Constant([1, 1, 1, 1, 1, 1, 1]))
+    assert info["outcome"] == "Flip Over" and info["termination"] == "flip"
+
+
+def test_unstable_physics_ends_the_episode_with_a_reason() -> None:
+    env = ClimbEnv(Design(), EnvConfig(start="train"))
+    obs0, _ = env.reset(seed=0)
+    env.data.qvel[:] = np.nan  # what a blown-up integrator leaves behind
+    obs, reward, term, trunc, info = env.step(ZERO)
+    assert term and info["termination"] == "unstable" and np.all(np.isfinite(obs))
+
+
+def test_scripted_climber_climbs_the_5cm_step_from_primitive_ii() -> None:
+    result = evaluate(ScriptedClimber(), Design(), scenario="II", episodes=100, seed=0)
+    s = result.summary
+    assert s["episodes"] == 100 and s["success_rate"] >= 0.30
+    assert s["success_ci95"][0] <= s["success_rate"] <= s["success_ci95"][1]
+    assert s["outcome_counts"]["Success"] == s["successes"]
+
+
+def test_wilson_interval() -> None:
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == pytest.approx(1.0)
+    lo, hi = wilson_interval(50, 100)
+    assert lo == pytest.approx(0.404, abs=1e-3) and hi == pytest.approx(0.596, abs=1e-3)
+
+
+def test_evaluate_command_is_deterministic_and_writes_its_files(tmp_path) -> None:
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        res = subprocess.run(
+            [sys.executable, "-m", "roach_design.cli", "evaluate", "--controller", "scripted", "--scenario", "III",
+             "--episodes", "4", "--seed", "7", "--out", str(out), "--json"],
+            capture_output=True, text=True, check=True, cwd=tmp_path,
+        )
+        outs.append(json.loads(res.stdout))
+        assert (out / "episodes.parquet").exists() and (out / "summary.json").exists()
+    assert outs[0] == outs[1]
+    import pandas as pd
+
+    df = pd.read_parquet(tmp_path / "run0" / "episodes.parquet")
+    assert len(df) == 4 and set(df["outcome"]) <= {str(o) for o in Outcome}
+    bad = subprocess.run([sys.executable, "-m", "roach_design.cli", "evaluate", "--controller", "scripted",
+                          "--scenario", "IV", "--episodes", "1"], capture_output=True, text=True, cwd=tmp_path)
+    assert bad.returncode == 2 and "--scenario" in bad.stderr and "IV" in bad.stderr and "Traceback" not in bad.stderr
