@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mjcf_builder.robot import LEG_SEGMENTS, POSITIONS, SIDES
+from mjcf_builder.robot import SIDES
 from mjcf_builder.scene import BACK, FRONT, MAGNET_SIDES, NAMES
 
 ROBOTS = (FRONT, BACK)
@@ -39,8 +39,7 @@ class SceneIndex:
         self.robots: dict[str, RobotIndex] = {}
         for r in ROBOTS:
             jid = model.joint(NAMES.freejoint(r)).id
-            legs = [model.geom(f"{r}/leg_{s}_{p}_{i}").id
-                    for s in SIDES for p in POSITIONS for i in range(LEG_SEGMENTS)]
+            legs = [g for g in range(model.ngeom) if model.geom(g).name.startswith(f"{r}/leg_")]
             self.robots[r] = RobotIndex(
                 qpos=int(model.jnt_qposadr[jid]), dof=int(model.jnt_dofadr[jid]),
                 body=model.body(NAMES.chassis(r)).id,

@@ -22,10 +22,10 @@ def bench_sim(n_actions: int = 5000, workers: int = 2, seed: int = 0, design: De
     design = design or Design()
     with Sampler(design, EnvConfig(start="train"), n_workers=workers) as sampler:
         sampler.collect(actor, 200, seed=seed + 99)  # warm up: models built, code paths hot
-        raw = sampler.raw_throughput(n_actions * FRAME_SKIP // workers, seed=seed)
         t0 = time.perf_counter()
         paths = sampler.collect(actor, n_actions, seed=seed)
         wall = time.perf_counter() - t0
+        raw = sampler.raw_throughput(paths)
     actions = sum(p.length for p in paths)
     env_rate = actions * FRAME_SKIP / wall
     return {

@@ -55,11 +55,8 @@ class Path:
 def run_path(env: ClimbEnv, actor: Actor, seed: int, keep_arrays: bool = True) -> Path:
     obs, _ = env.reset(seed=seed)
     actor.start_path(seed)
-    ix = env.ix
-    f, b = ix.robots["front"], ix.robots["back"]
     initial = {"front_x_m": float(obs[0]), "front_y_m": float(obs[1]), "front_yaw_rad": float(obs[8]),
                "back_x_m": float(obs[11]), "back_y_m": float(obs[12]), "back_yaw_rad": float(obs[19])}
-    del f, b
     observations, actions, rewards = [obs], [], []
     roll = pitch = 0.0
     while True:
@@ -123,9 +120,9 @@ def _worker(conn, design: Design, config: EnvConfig) -> None:
                 _, actor, seeds, d, c, keep = msg
                 env = env_for(d or design, c or config)
                 conn.send(("ok", [run_path(env, actor, s, keep_arrays=keep) for s in seeds]))
-            elif kind == "raw":  # raw mj_step throughput on this worker's model
-                _, n_steps, seed = msg
-                conn.send(("ok", _raw_steps(env_for(design, config), n_steps, seed)))
+            elif kind == "raw":  # raw mj_step replay of given action sequences on this model
+                _, replays = msg
+                conn.send(("ok", _raw_replay(env_for(design, config), replays)))
             else:
                 conn.send(("error", f"unknown command {kind!r}"))
         except Exception as exc:  # report, never hang the parent
@@ -134,22 +131,29 @@ def _worker(conn, design: Design, config: EnvConfig) -> None:
             conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
 
 
-def _raw_steps(env: ClimbEnv, n_steps: int, seed: int) -> tuple[int, float]:
-    """Plain mj_step with random motor commands held for 20 steps: the ceiling."""
+def _raw_replay(env: ClimbEnv, replays: list[tuple[int, np.ndarray]]) -> tuple[int, float]:
+    """The same starts and motor commands as the environment saw, through bare mj_step.
+
+    That is the ceiling the environment is measured against: identical physics work,
+    none of the environment's Python (rules, rewards, observations, policy).
+    """
     import mujoco
 
-    rng = np.random.default_rng(seed)
+    from roach_design.env import FRAME_SKIP
+
     m, d = env.model, env.data
-    env.reset(seed=seed)
     motors = [a for r in env.ix.robots.values() for a in r.motors]
     speed = env.design.robot.motor_speed_max_rad_s
-    t0 = time.perf_counter()
-    done = 0
-    while done < n_steps:
-        d.ctrl[motors] = rng.uniform(0.3, 1.0, len(motors)) * speed
-        mujoco.mj_step(m, d, nstep=20)
-        done += 20
-    return done, time.perf_counter() - t0
+    steps, wall = 0, 0.0
+    for seed, actions in replays:
+        env.reset(seed=seed)
+        t0 = time.perf_counter()
+        for a in actions:
+            d.ctrl[motors] = a[:4] * speed
+            mujoco.mj_step(m, d, nstep=FRAME_SKIP)
+        wall += time.perf_counter() - t0
+        steps += len(actions) * FRAME_SKIP
+    return steps, wall
 
 
 # --- parent side ---------------------------------------------------------------------
@@ -200,11 +204,13 @@ class Sampler:
                 out[w + j * self.n_workers] = p
         return out  # type: ignore[return-value]
 
-    def raw_throughput(self, n_steps_per_worker: int, seed: int = 0) -> float:
-        t0 = time.perf_counter()
-        res = self._call([("raw", n_steps_per_worker, seed + w) for w in range(self.n_workers)])
-        wall = time.perf_counter() - t0
-        return sum(n for n, _ in res) / wall
+    def raw_throughput(self, paths: list[Path]) -> float:
+        """Physics steps per second of bare mj_step replaying ``paths`` on all workers."""
+        chunks = [[(p.seed, np.clip(p.actions, -1, 1)) for p in paths[w::self.n_workers]]
+                  for w in range(self.n_workers)]
+        res = self._call([("raw", chunk) for chunk in chunks])
+        # workers run side by side: the slowest one sets the wall time, as for sampling
+        return sum(n for n, _ in res) / max(t for _, t in res)
 
     def close(self) -> None:
         for conn in self._conns:
