@@ -38,3 +38,21 @@ def bench_sim(n_actions: int = 5000, workers: int = 2, seed: int = 0, design: De
         "batch_wall_s_per_5000_actions": wall * 5000 / actions,
         "paths": len(paths),
     }
+
+
+def bench_trpo(workers: int = 2, seed: int = 0) -> dict[str, Any]:
+    """One paper-sized iteration (5,000 actions) on the environment: where the time goes."""
+    import torch
+
+    from policies.trpo import TRPO, TRPOConfig
+    from roach_design.env import ACT_DIM, OBS_DIM
+
+    torch.set_num_threads(1)
+    algo = TRPO(OBS_DIM, ACT_DIM, TRPOConfig(seed=seed))
+    with Sampler(Design(), EnvConfig(start="train"), n_workers=workers) as sampler:
+        sampler.collect(algo.actor(), 200, seed=seed + 99)  # warm up
+        stats = algo.train_iteration(sampler)
+    stats.pop("_paths")
+    total = stats["sample_s"] + stats["update_s"]
+    return {"sample_s": stats["sample_s"], "update_s": stats["update_s"], "update_fraction": stats["update_s"] / total,
+            "actions": stats["actions"], "torch_threads": torch.get_num_threads()}

@@ -110,6 +110,63 @@ def evaluate_cmd(policy_dir, controller, design_path, scenario, obstacle, start_
 
 
 @main.group()
+def train() -> None:
+    """Train the base curriculum policy or fine-tune it on a design."""
+
+
+@train.command("base")
+@click.option("--curriculum", type=click.Path(dir_okay=False), default=None, help="curriculum TOML")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--seed", default=0, show_default=True)
+@click.option("--workers", default=2, show_default=True)
+@click.option("--batch", "batch_actions", default=5000, show_default=True, help="actions per TRPO batch")
+@click.option("--init-log-std", default=-1.0, show_default=True)
+def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std) -> None:
+    """Run (or resume) the curriculum; per-iteration log in OUT/log.parquet."""
+    from rich.console import Console
+
+    from policies.train import TRPOConfig, train_base
+
+    console = Console(stderr=True)
+
+    def show(row: dict) -> None:
+        if "mean_return" not in row:
+            console.print(f"[bold]{row['stage']}[/] ({row['stage_index'] + 1}/{row['stages']}): "
+                          + ", ".join(f"{k} {v:.3g}" for k, v in row.items() if isinstance(v, float)))
+            return
+        console.print(f"{row['stage']:<24} {row['stage_index'] + 1:>2}/{row['stages']}  it {row['stage_iteration']:>3}"
+                      f"/{row['max_iterations']:<3} return {row['mean_return']:8.2f}  success "
+                      f"{row['success_estimate']:5.1%}  kl {row['kl']:.3f}  "
+                      f"{row['sample_s'] + row['update_s']:4.1f} s/it  left <= {row['time_left_s'] / 60:5.1f} min")
+
+    cfg = TRPOConfig(seed=seed, batch_actions=batch_actions, init_log_std=init_log_std)
+    train_base(out_dir, curriculum, cfg, workers=workers, progress=show)
+    click.echo(f"checkpoint: {out_dir}")
+
+
+@train.command("finetune")
+@click.option("--policy", "policy_dir", required=True, type=click.Path(), help="checkpoint to start from")
+@click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML")
+@click.option("--iterations", default=10, show_default=True)
+@click.option("--seed", default=0, show_default=True)
+@click.option("--batch", "batch_actions", default=None, type=int, help="actions per batch (default: checkpoint's)")
+@click.option("--workers", default=2, show_default=True)
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+def train_finetune_cmd(policy_dir, design_path, iterations, seed, batch_actions, workers, out_dir) -> None:
+    """A short TRPO fine-tune of a checkpoint on a changed design."""
+    from policies.checkpoint import read_meta
+    from policies.train import fine_tune
+
+    read_meta(policy_dir)  # a clear error before any work if this is not a checkpoint
+    design = _load_design(design_path)
+    _, log = fine_tune(policy_dir, design, iterations, seed, out_dir, workers=workers,
+                       batch_actions=batch_actions,
+                       report=lambda i, r: click.echo(f"it {i:>3} return {r['mean_return']:8.2f} "
+                                                      f"success {r['success_estimate']:5.1%}", err=True))
+    click.echo(f"checkpoint: {out_dir}")
+
+
+@main.group()
 def bench() -> None:
     """Speed and memory benchmarks (ratios measured in one run)."""
 
@@ -133,6 +190,24 @@ def bench_sim_cmd(actions: int, workers: int, seed: int, as_json: bool) -> None:
     click.echo(f"env + policy     {res['env_steps_per_s']:>10,.0f} physics steps/s")
     click.echo(f"ratio            {res['ratio']:>10.2f}   (target >= 0.8)")
     click.echo(f"5,000-action batch {res['batch_wall_s_per_5000_actions']:8.2f} s   (target < 3 s)")
+
+
+@bench.command("trpo")
+@click.option("--workers", default=2, show_default=True)
+@click.option("--seed", default=0, show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+def bench_trpo_cmd(workers: int, seed: int, as_json: bool) -> None:
+    """One TRPO iteration on our environment: sampling time vs update time."""
+    import json
+
+    from roach_design.bench import bench_trpo
+
+    res = bench_trpo(workers, seed)
+    if as_json:
+        click.echo(json.dumps(res))
+        return
+    click.echo(f"sampling {res['sample_s']:.2f} s, update {res['update_s']:.3f} s "
+               f"({res['update_fraction']:.1%} of the iteration; target < 10%)")
 
 
 if __name__ == "__main__":

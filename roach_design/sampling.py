@@ -81,50 +81,55 @@ def run_path(env: ClimbEnv, actor: Actor, seed: int, keep_arrays: bool = True) -
 
 
 # --- worker side ---------------------------------------------------------------------
+class _Handler:
+    """What a worker does with one message; also used in-process when n_workers == 0."""
+
+    def __init__(self, design: Design, config: EnvConfig) -> None:
+        self.design, self.config = design, config
+        self.envs: dict[tuple[Design, EnvConfig], ClimbEnv] = {}
+
+    def env_for(self, d: Design | None = None, c: EnvConfig | None = None) -> ClimbEnv:
+        key = (d or self.design, c or self.config)
+        if key not in self.envs:
+            if len(self.envs) > 8:
+                self.envs.clear()
+            self.envs[key] = ClimbEnv(*key)
+        return self.envs[key]
+
+    def __call__(self, msg: tuple) -> Any:
+        kind = msg[0]
+        if kind == "paths":  # collect whole paths until at least n actions
+            _, actor, n_actions, seeds = msg
+            env = self.env_for()
+            out, count, k = [], 0, 0
+            while count < n_actions:
+                p = run_path(env, actor, seeds[k])
+                out.append(p)
+                count += p.length
+                k += 1
+            return out
+        if kind == "episodes":  # evaluation: given seeds, maybe another design/config
+            _, actor, seeds, d, c, keep = msg
+            env = self.env_for(d, c)
+            return [run_path(env, actor, s, keep_arrays=keep) for s in seeds]
+        if kind == "raw":  # raw mj_step replay of given action sequences on this model
+            return _raw_replay(self.env_for(), msg[1])
+        raise ValueError(f"unknown command {kind!r}")
+
+
 def _worker(conn, design: Design, config: EnvConfig) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        import torch
+    import torch
 
-        torch.set_num_threads(1)  # one torch thread per sampling worker
-    except ImportError:  # pragma: no cover - torch is a dependency, but workers do not need it
-        pass
-    envs: dict[tuple[Design, EnvConfig], ClimbEnv] = {}
-
-    def env_for(d: Design, c: EnvConfig) -> ClimbEnv:
-        key = (d, c)
-        if key not in envs:
-            if len(envs) > 8:
-                envs.clear()
-            envs[key] = ClimbEnv(d, c)
-        return envs[key]
-
+    torch.set_num_threads(1)  # one torch thread per sampling worker
+    handler = _Handler(design, config)
     while True:
         msg = conn.recv()
-        kind = msg[0]
+        if msg[0] == "close":
+            conn.close()
+            return
         try:
-            if kind == "close":
-                conn.close()
-                return
-            if kind == "paths":  # collect whole paths until at least n actions
-                _, actor, n_actions, seeds = msg
-                env = env_for(design, config)
-                out, count, k = [], 0, 0
-                while count < n_actions:
-                    p = run_path(env, actor, seeds[k])
-                    out.append(p)
-                    count += p.length
-                    k += 1
-                conn.send(("ok", out))
-            elif kind == "episodes":  # evaluation: given seeds, maybe another design/config
-                _, actor, seeds, d, c, keep = msg
-                env = env_for(d or design, c or config)
-                conn.send(("ok", [run_path(env, actor, s, keep_arrays=keep) for s in seeds]))
-            elif kind == "raw":  # raw mj_step replay of given action sequences on this model
-                _, replays = msg
-                conn.send(("ok", _raw_replay(env_for(design, config), replays)))
-            else:
-                conn.send(("error", f"unknown command {kind!r}"))
+            conn.send(("ok", handler(msg)))
         except Exception as exc:  # report, never hang the parent
             import traceback
 
@@ -158,14 +163,19 @@ def _raw_replay(env: ClimbEnv, replays: list[tuple[int, np.ndarray]]) -> tuple[i
 
 # --- parent side ---------------------------------------------------------------------
 class Sampler:
-    """A pool of ``n_workers`` processes that keep an environment each."""
+    """A pool of ``n_workers`` processes that keep an environment each.
+
+    ``n_workers=0`` runs everything in this process (same numbers as one worker): for
+    tests and for callers that are already one of many processes.
+    """
 
     def __init__(self, design: Design, config: EnvConfig | None = None, n_workers: int = 2) -> None:
         self.design, self.config = design, config or EnvConfig()
+        self._local = _Handler(design, self.config) if n_workers == 0 else None
         self.n_workers = max(1, n_workers)
         ctx = mp.get_context("spawn")  # no forked torch/OpenMP state in workers
         self._conns, self._procs = [], []
-        for _ in range(self.n_workers):
+        for _ in range(0 if self._local else self.n_workers):
             parent, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, design, self.config), daemon=True)
             proc.start()
@@ -174,6 +184,8 @@ class Sampler:
             self._procs.append(proc)
 
     def _call(self, messages: list[tuple]) -> list[Any]:
+        if self._local is not None:
+            return [self._local(msg) for msg in messages]
         for conn, msg in zip(self._conns, messages, strict=False):
             conn.send(msg)
         results = []

@@ -3,7 +3,8 @@
 It reads only the environment's observation, so it plugs in wherever a policy does:
 
 * I, align: both robots run forward, each steering its heading towards the channel's
-  centre line; the back robot runs faster until the magnets engage; magnets always asked on.
+  centre line; the front robot walks slowly and the back robot runs, slowing for the last
+  10 cm, until the magnets engage; magnets always asked on.
 * II, pitch up: once the tether is clipped on (front robot touched the step) the winch
   pulls with a tension that falls as the front robot's nose-up pitch nears a target, so
   the pull raises the nose without flipping the robot over backwards.
@@ -27,7 +28,8 @@ MAGNETS = (25, 26)
 @dataclass(frozen=True)
 class ScriptedClimber:
     speed: float = 1.0
-    catch_up: float = 0.25  # the back robot's extra speed while not yet aligned
+    wait_speed: float = 0.3  # the front robot's speed while the back robot catches up
+    approach_speed: float = 0.6  # the back robot's speed in the last 10 cm before docking
     steer_gain: float = 1.5  # wheel-speed difference per radian of heading error
     centre_gain: float = 4.0  # heading error per metre off the centre line
     pitch_target_rad: float = 0.75  # nose-up pitch where the winch stops pulling
@@ -38,8 +40,10 @@ class ScriptedClimber:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         aligned = obs[MAGNETS[0]] > 0.5 or obs[MAGNETS[1]] > 0.5
-        front = self._drive(obs[YAW1], obs[Y1], self.speed)
-        back_speed = self.speed if aligned else min(1.0, self.speed + self.catch_up)
+        near = float(obs[X1] - obs[X2]) < 0.2  # centres 20 cm apart: 10 cm between shells
+        front = self._drive(obs[YAW1], obs[Y1], self.speed if aligned or obs[TETHER_ATTACHED] > 0.5
+                            else self.wait_speed)
+        back_speed = self.speed if aligned or not near else self.approach_speed
         back = self._drive(obs[YAW2], obs[Y2], back_speed)
         tension = 0.0
         if obs[TETHER_ATTACHED] > 0.5:

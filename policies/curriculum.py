@@ -1,0 +1,80 @@
+"""The curriculum as data: stages read from TOML, each a design change plus an EnvConfig."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from roach_design.design import Design, DesignError
+from roach_design.env import EnvConfig
+
+DEFAULT_CURRICULUM = Path(__file__).with_name("curriculum.toml")
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    kind: str = "trpo"  # "trpo" or "imitate"
+    reward: str = "r4"
+    obstacle: str = "step"
+    step_height_m: float = 0.05
+    slope_angle_deg: float = 30.0
+    walls: bool = True
+    channel_width_m: float = 0.20
+    start: str = "train"
+    connections: bool = True
+    horizon_actions: int = 100
+    max_iterations: int = 50
+    min_iterations: int = 10
+    plateau_window: int = 10
+    plateau_tolerance: float = 0.01  # stop when the window's mean return gains under 1%
+    imitation_episodes: int = 100
+    imitation_epochs: int = 50
+    imitation_noise: float = 0.3
+
+    def design(self, base: Design) -> Design:
+        return base.replace(**{
+            "arena.obstacle": self.obstacle, "arena.step_height_m": self.step_height_m,
+            "arena.slope_angle_deg": self.slope_angle_deg, "arena.walls": self.walls,
+            "arena.channel_width_m": self.channel_width_m,
+        })
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig(start=self.start, reward=self.reward, connections=self.connections,
+                         horizon_actions=self.horizon_actions)
+
+    def plateaued(self, returns: list[float]) -> bool:
+        w = self.plateau_window
+        if len(returns) < max(self.min_iterations, 2 * w):
+            return False
+        prev, last = sum(returns[-2 * w:-w]) / w, sum(returns[-w:]) / w
+        return last - prev < self.plateau_tolerance * max(abs(prev), 1e-6)
+
+
+def load_curriculum(path: str | Path | None = None) -> list[Stage]:
+    p = Path(path) if path else DEFAULT_CURRICULUM
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise DesignError("--curriculum", str(p), "an existing TOML file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise DesignError("--curriculum", str(p), f"valid TOML ({exc})") from None
+    known = {f.name for f in dataclasses.fields(Stage)}
+    stages = []
+    for i, raw in enumerate(data.get("stage", [])):
+        unknown = sorted(set(raw) - known)
+        if unknown:
+            raise DesignError(f"stage[{i}].{unknown[0]}", raw[unknown[0]], f"one of {', '.join(sorted(known))}")
+        if "name" not in raw:
+            raise DesignError(f"stage[{i}].name", None, "a name for every stage")
+        stage = Stage(**raw)
+        if stage.kind not in ("trpo", "imitate"):
+            raise DesignError(f"stage[{i}].kind", stage.kind, "trpo or imitate")
+        stage.design(Design())  # validates obstacle, heights, channel width
+        stage.env_config()  # validates start and reward
+        stages.append(stage)
+    if not stages:
+        raise DesignError("--curriculum", str(p), "at least one [[stage]]")
+    return stages

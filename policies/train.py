@@ -1,0 +1,190 @@
+"""Training runs: the base curriculum (resumable) and the short fine-tune per design."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from policies import checkpoint
+from policies.curriculum import Stage, load_curriculum
+from policies.trpo import TRPO, TRPOConfig
+from roach_design.design import Design
+from roach_design.env import ACT_DIM, OBS_DIM, EnvConfig
+from roach_design.sampling import Sampler, path_seed
+
+LOG = "log.parquet"
+LOG_SCHEMA = pa.schema([
+    ("iteration", pa.int64()), ("stage", pa.string()), ("stage_index", pa.int32()),
+    ("stage_iteration", pa.int32()), ("mean_return", pa.float64()), ("success_estimate", pa.float64()),
+    ("kl", pa.float64()), ("accepted", pa.float64()), ("log_std_mean", pa.float64()),
+    ("sample_s", pa.float64()), ("update_s", pa.float64()), ("wall_s", pa.float64()),
+    ("actions", pa.int64()), ("paths", pa.int64()),
+])
+
+
+def _write_log(rows: list[dict[str, Any]], out: Path) -> None:
+    table = pa.Table.from_pylist([{k: r[k] for k in LOG_SCHEMA.names} for r in rows], schema=LOG_SCHEMA)
+    tmp = out / (LOG + ".tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, out / LOG)
+
+
+def _read_log(out: Path) -> list[dict[str, Any]]:
+    return pq.read_table(out / LOG).to_pylist() if (out / LOG).exists() else []
+
+
+def success_estimate(paths: list[Any]) -> float:
+    return float(np.mean([p.info.get("termination") == "success" for p in paths])) if paths else 0.0
+
+
+def imitate(algo: TRPO, stage: Stage, design: Design, sampler: Sampler, seed: int) -> dict[str, float]:
+    """Behaviour cloning of the scripted climber, with noise injected while it drives."""
+    from roach_design.scripted import ScriptedClimber
+
+    teacher = NoisyTeacher(ScriptedClimber(), stage.imitation_noise)
+    seeds = [path_seed(seed, 10_000 + i) for i in range(stage.imitation_episodes)]
+    paths = sampler.episodes(teacher, seeds, design=design, config=stage.env_config(), keep_arrays=True)
+    obs = np.concatenate([p.obs[:-1] for p in paths])
+    clean = ScriptedClimber()
+    labels = np.stack([clean.act(o) for o in obs]).astype(np.float32)
+    algo.norm.update(obs)
+    x, y = torch.as_tensor(algo.norm(obs)), torch.as_tensor(labels)
+    opt = torch.optim.Adam(algo.policy.mean_net.parameters(), lr=1e-3)
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(stage.imitation_epochs):
+        perm = torch.randperm(len(x), generator=gen)
+        for i in range(0, len(x), 256):
+            idx = perm[i:i + 256]
+            loss = ((algo.policy.mean_net(x[idx]) - y[idx]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    with torch.no_grad():
+        mse = float(((algo.policy.mean_net(x) - y) ** 2).mean())
+    return {"imitation_mse": mse, "imitation_samples": float(len(x)), "teacher_success": success_estimate(paths)}
+
+
+class NoisyTeacher:
+    """Drives with the teacher's action plus Gaussian noise, so the clone sees recoveries."""
+
+    def __init__(self, teacher: Any, noise: float) -> None:
+        self.teacher, self.noise = teacher, noise
+
+    def start_path(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        a = self.teacher.act(obs)
+        return np.clip(a + self.noise * self.rng.standard_normal(a.shape), -1, 1).astype(np.float32)
+
+
+def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config: TRPOConfig | None = None,
+               workers: int = 2, base_design: Design | None = None,
+               progress: Callable[[dict[str, Any]], None] | None = None) -> Path:
+    """Train the curriculum into ``out_dir``, resuming from its checkpoint if one is there."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stages = load_curriculum(curriculum)
+    base = base_design or Design()
+    rows = _read_log(out)
+    if (out / checkpoint.META).exists():
+        algo, meta = checkpoint.load(out)
+        stage_index, stage_iter = meta["stage_index"], meta["stage_iteration"]
+        done = meta.get("stage_done", False)
+        elapsed = float(meta.get("wall_s", 0.0))
+        rows = [r for r in rows if r["iteration"] < algo.iteration]  # drop rows past the checkpoint
+    else:
+        algo = TRPO(OBS_DIM, ACT_DIM, config)
+        stage_index, stage_iter, done, elapsed = 0, 0, False, 0.0
+    t_start = time.perf_counter() - elapsed
+    while stage_index < len(stages):
+        if done:
+            stage_index, stage_iter, done = stage_index + 1, 0, False
+            continue
+        stage = stages[stage_index]
+        design = stage.design(base)
+        with Sampler(design, stage.env_config(), n_workers=workers) as sampler:
+            if stage.kind == "imitate":
+                stats = imitate(algo, stage, design, sampler, algo.config.seed)
+                done = True
+                _save(algo, out, stages, stage_index, 1, True, t_start, extra=stats)
+                if progress:
+                    progress({"stage": stage.name, "stage_index": stage_index, "stages": len(stages), **stats})
+                continue
+            returns = [r["mean_return"] for r in rows if r["stage_index"] == stage_index]
+            while stage_iter < stage.max_iterations and not stage.plateaued(returns):
+                stats = algo.train_iteration(sampler)
+                paths = stats.pop("_paths")
+                stage_iter += 1
+                row = {"iteration": algo.iteration - 1, "stage": stage.name, "stage_index": stage_index,
+                       "stage_iteration": stage_iter, "success_estimate": success_estimate(paths),
+                       "wall_s": time.perf_counter() - t_start, **stats}
+                rows.append(row)
+                returns.append(row["mean_return"])
+                _write_log(rows, out)
+                _save(algo, out, stages, stage_index, stage_iter, False, t_start)
+                if progress:
+                    progress({**row, "stages": len(stages), "max_iterations": stage.max_iterations,
+                              "time_left_s": _time_left(rows, stages, stage_index, stage_iter)})
+            done = True
+            _save(algo, out, stages, stage_index, stage_iter, True, t_start)
+    return out
+
+
+def _time_left(rows: list[dict[str, Any]], stages: list[Stage], index: int, it: int) -> float:
+    per = float(np.mean([r["sample_s"] + r["update_s"] for r in rows[-10:]])) if rows else 5.0
+    remaining = stages[index].max_iterations - it + sum(s.max_iterations for s in stages[index + 1:]
+                                                       if s.kind == "trpo")
+    return per * remaining  # an upper bound: plateaus end stages early
+
+
+def _save(algo: TRPO, out: Path, stages: list[Stage], index: int, it: int, done: bool, t_start: float,
+          extra: dict[str, Any] | None = None) -> None:
+    checkpoint.save(algo, out, {"stage_index": index, "stage": stages[index].name, "stage_iteration": it,
+                                "stage_done": done, "wall_s": time.perf_counter() - t_start,
+                                "stage_names": [s.name for s in stages], **(extra or {})})
+
+
+def fine_tune(policy_dir: str | Path, design: Design, iterations: int, seed: int,
+              out_dir: str | Path | None = None, config: EnvConfig | None = None, workers: int = 2,
+              batch_actions: int | None = None, sampler: Sampler | None = None,
+              report: Callable[[int, dict[str, Any]], None] | None = None) -> tuple[TRPO, list[dict[str, Any]]]:
+    """A short TRPO run from a checkpoint on a changed design (the search's inner loop).
+
+    ``report(iteration, stats)`` is called after every iteration with the success
+    estimate of its batch, so a pruner can stop a bad design early.
+    """
+    algo, meta = checkpoint.load(policy_dir)
+    cfg = algo.config
+    algo.config = TRPOConfig(**{**cfg.to_dict(), "seed": seed,
+                                "batch_actions": batch_actions or cfg.batch_actions})
+    algo.iteration = 0
+    env_config = config or EnvConfig(start="train", reward="r4")
+    own = sampler is None
+    sampler = sampler or Sampler(design, env_config, n_workers=workers)
+    log = []
+    try:
+        for i in range(iterations):
+            stats = algo.train_iteration(sampler)
+            paths = stats.pop("_paths")
+            row = {"iteration": i, "success_estimate": success_estimate(paths), **stats}
+            log.append(row)
+            if report:
+                report(i, row)
+    finally:
+        if own:
+            sampler.close()
+    if out_dir:
+        checkpoint.save(algo, out_dir, {"fine_tuned_from": str(policy_dir), "design": design.to_dict(),
+                                        "design_hash": design.digest(), "iterations": iterations, "seed": seed})
+        (Path(out_dir) / "finetune_log.json").write_text(json.dumps(log, indent=1, default=float))
+    return algo, log

@@ -1,0 +1,175 @@
+"""TRPO learns a small task, is deterministic, checkpoints without pickle, resumes exactly."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from point_mass import PointMass
+
+from policies import checkpoint
+from policies.curriculum import load_curriculum
+from policies.networks import PolicySnapshot, RunningNorm
+from policies.train import fine_tune, train_base
+from policies.trpo import TRPO, LocalSampler, TRPOConfig, conjugate_gradient, gaussian_kl
+from roach_design.design import Design, DesignError
+
+SMALL = TRPOConfig(batch_actions=1600, discount=0.99, seed=3)
+
+
+def _mean_return(actor, episodes: int = 20) -> float:
+    env, total = PointMass(), 0.0
+    for s in range(episodes):
+        obs, _ = env.reset(seed=1000 + s)
+        actor.start_path(s)
+        done = False
+        while not done:
+            obs, r, term, trunc, _ = env.step(actor.act(obs))
+            total += r
+            done = term or trunc
+    return total / episodes
+
+
+def test_trpo_learns_the_point_mass_task() -> None:
+    torch.set_num_threads(1)
+    algo = TRPO(PointMass.obs_dim, PointMass.act_dim, SMALL)
+    random_return = _mean_return(algo.actor())
+    sampler = LocalSampler(PointMass())
+    for _ in range(15):
+        stats = algo.train_iteration(sampler)
+        assert stats["kl"] <= SMALL.max_kl + 1e-6
+    learned = _mean_return(algo.actor(deterministic=True))
+    # staying put averages about -40; reaching the target within ~10 steps beats -16
+    assert random_return < -30 and learned > -16
+
+
+def test_same_seed_same_policy() -> None:
+    params = []
+    for _ in range(2):
+        algo = TRPO(PointMass.obs_dim, PointMass.act_dim, SMALL)
+        sampler = LocalSampler(PointMass())
+        for _ in range(2):
+            algo.train_iteration(sampler)
+        params.append(torch.cat([p.detach().flatten() for p in algo.policy.parameters()]))
+    assert torch.equal(params[0], params[1])
+
+
+def test_conjugate_gradient_and_kl() -> None:
+    a = torch.tensor([[4.0, 1.0], [1.0, 3.0]])
+    x = conjugate_gradient(lambda v: a @ v, torch.tensor([1.0, 2.0]), 10)
+    assert torch.allclose(a @ x, torch.tensor([1.0, 2.0]), atol=1e-5)
+    mu, ls = torch.zeros(5, 2), torch.zeros(2)
+    assert float(gaussian_kl(mu, ls, mu, ls)) == pytest.approx(0.0, abs=1e-7)
+    assert float(gaussian_kl(mu, ls, mu + 1.0, ls)) == pytest.approx(1.0)  # 0.5 per dimension
+
+
+def test_running_norm_matches_numpy() -> None:
+    rng = np.random.default_rng(0)
+    data = rng.normal(3.0, 2.0, (500, 4))
+    norm = RunningNorm(4)
+    for chunk in np.array_split(data, 7):
+        norm.update(chunk)
+    np.testing.assert_allclose(norm.mean, data.mean(0), rtol=1e-6)
+    np.testing.assert_allclose(norm.var, data.var(0), rtol=1e-3)
+
+
+def test_checkpoint_round_trip_without_pickle(tmp_path) -> None:
+    algo = TRPO(PointMass.obs_dim, PointMass.act_dim, SMALL)
+    algo.train_iteration(LocalSampler(PointMass()))
+    checkpoint.save(algo, tmp_path, {"note": "x"})
+    with np.load(tmp_path / checkpoint.WEIGHTS, allow_pickle=False) as z:
+        assert "policy.log_std" in z.files and "norm.mean" in z.files
+    meta = json.loads((tmp_path / checkpoint.META).read_text())
+    assert meta["iteration"] == 1 and meta["trpo"]["batch_actions"] == 1600 and meta["note"] == "x"
+    again, _ = checkpoint.load(tmp_path)
+    obs = np.ones(PointMass.obs_dim, np.float32)
+    a, b = algo.actor(deterministic=True), again.actor(deterministic=True)
+    assert np.array_equal(a.act(obs), b.act(obs))
+    assert isinstance(b, PolicySnapshot)
+    with pytest.raises(DesignError, match="checkpoint folder"):
+        checkpoint.read_meta(tmp_path / "nothing-here")
+    with pytest.raises(DesignError, match="29 observations"):
+        checkpoint.load_actor(tmp_path)  # a point-mass policy does not fit the robots
+
+
+def test_curriculum_is_data_and_follows_the_paper(tmp_path) -> None:
+    stages = load_curriculum()
+    names = [s.name for s in stages]
+    assert names[1:3] == ["flat-r1", "flat-r2"] and not stages[1].connections
+    trpo = [s for s in stages if s.kind == "trpo"]
+    assert [s.reward for s in trpo][:2] == ["r1", "r2"] and trpo[-1].reward == "r4"
+    assert trpo[-1].obstacle == "step" and trpo[-1].step_height_m == 0.05 and trpo[-1].channel_width_m == 0.20
+    assert any(s.obstacle == "slope" and s.slope_angle_deg == 30 and s.reward == "r3" for s in trpo)
+    assert any(s.obstacle == "step" and s.step_height_m < 0.02 for s in trpo)
+    narrow = [s for s in trpo if s.walls and s.step_height_m == 0.05]
+    assert narrow[0].channel_width_m < narrow[-1].channel_width_m
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[stage]]\nname = "x"\nrewrad = "r1"\n')
+    with pytest.raises(DesignError, match=r"stage\[0\]\.rewrad"):
+        load_curriculum(bad)
+    bad.write_text('[[stage]]\nname = "x"\nchannel_width_m = 0.01\n')
+    with pytest.raises(DesignError, match="arena.channel_width_m"):
+        load_curriculum(bad)
+
+
+TINY = """
+[[stage]]
+name = "flat"
+reward = "r1"
+obstacle = "flat"
+walls = false
+connections = false
+horizon_actions = 20
+max_iterations = 2
+min_iterations = 1
+[[stage]]
+name = "step"
+horizon_actions = 20
+max_iterations = 2
+min_iterations = 1
+"""
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_training_resumes_after_an_interruption_to_the_same_result(tmp_path) -> None:
+    cur = tmp_path / "cur.toml"
+    cur.write_text(TINY)
+    cfg = TRPOConfig(batch_actions=200, seed=1)
+    straight = train_base(tmp_path / "straight", cur, cfg, workers=0)
+
+    seen = []
+
+    def interrupt(row):
+        seen.append(row)
+        if len(seen) == 3:  # killed in the middle of the second stage
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        train_base(tmp_path / "resumed", cur, cfg, workers=0, progress=interrupt)
+    resumed = train_base(tmp_path / "resumed", cur, cfg, workers=0)
+    import pandas as pd
+
+    log = pd.read_parquet(resumed / "log.parquet")
+    assert log["iteration"].tolist() == [0, 1, 2, 3] and log["stage"].tolist() == ["flat"] * 2 + ["step"] * 2
+    a, _ = checkpoint.load(straight)
+    b, _ = checkpoint.load(resumed)
+    for pa_, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
+        assert torch.equal(pa_, pb)
+
+
+def test_fine_tune_starts_from_a_checkpoint_on_a_changed_design(tmp_path) -> None:
+    cur = tmp_path / "cur.toml"
+    cur.write_text(TINY)
+    base = train_base(tmp_path / "base", cur, TRPOConfig(batch_actions=200, seed=1), workers=0)
+    design = Design().replace(**{"magnets.pull_force_n": 0.9})
+    reports = []
+    algo, log = fine_tune(base, design, iterations=2, seed=5, out_dir=tmp_path / "ft", workers=0,
+                          batch_actions=200, report=lambda i, row: reports.append((i, row["success_estimate"])))
+    assert [i for i, _ in reports] == [0, 1] and len(log) == 2
+    meta = checkpoint.read_meta(tmp_path / "ft")
+    assert meta["design_hash"] == design.digest() and meta["fine_tuned_from"] == str(base)
