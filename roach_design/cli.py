@@ -68,7 +68,8 @@ def _actor(policy_dir: str | None, controller: str | None, design: Design):
     return load_actor(policy_dir, design)
 
 
-@main.command("evaluate")
+@main.group("evaluate", invoke_without_command=True)
+@click.pass_context
 @click.option("--policy", "policy_dir", type=click.Path(), help="checkpoint folder of a trained policy")
 @click.option("--controller", type=str, help="a built-in controller: scripted")
 @click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML (default: paper design)")
@@ -82,10 +83,16 @@ def _actor(policy_dir: str | None, controller: str | None, design: Design):
 @click.option("--workers", default=2, show_default=True)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, help="folder for the results")
 @click.option("--json", "as_json", is_flag=True, help="print the summary as JSON")
-def evaluate_cmd(policy_dir, controller, design_path, scenario, obstacle, start_x, start_y, episodes, horizon,
+def evaluate_cmd(ctx, policy_dir, controller, design_path, scenario, obstacle, start_x, start_y, episodes, horizon,
                  seed, workers, out_dir, as_json) -> None:
-    """Run seeded episodes on both cores: outcomes, success rate, transition probabilities."""
+    """Run seeded episodes on both cores: outcomes, success rate, transition probabilities.
+
+    Sub-commands: ``table`` (the paper's Table 4.1) and ``map`` (primitive I, Figure 4.2).
+    """
     import json
+
+    if ctx.invoked_subcommand is not None:
+        return
 
     from roach_design.evaluation import evaluate, write_result
 
@@ -107,6 +114,47 @@ def evaluate_cmd(policy_dir, controller, design_path, scenario, obstacle, start_
     for state, frac in s["outcome_fractions"].items():
         if frac:
             click.echo(f"  {state:<11} {frac:6.1%}")
+    t = s["time_to_success_s"]
+    if t["count"]:
+        click.echo(f"  time to success {t['mean']:.1f} s (sd {t['std'] or 0:.1f} s, {t['count']} episodes)")
+
+
+def _common_eval_options(f):
+    for opt in reversed([
+        click.option("--policy", "policy_dir", type=click.Path(), help="checkpoint folder of a trained policy"),
+        click.option("--controller", type=str, help="a built-in controller: scripted"),
+        click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML"),
+        click.option("--episodes", default=100, show_default=True, help="episodes per obstacle or position"),
+        click.option("--seed", default=0, show_default=True),
+        click.option("--workers", default=2, show_default=True),
+        click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False)),
+    ]):
+        f = opt(f)
+    return f
+
+
+@evaluate_cmd.command("table")
+@_common_eval_options
+@click.option("--horizon", type=float, default=None, help="seconds per episode (default 15)")
+def evaluate_table_cmd(policy_dir, controller, design_path, episodes, seed, workers, out_dir, horizon) -> None:
+    """The paper's Table 4.1: slopes of 20-50 deg and steps of 3-6 cm, beside its numbers."""
+    from roach_design.evaluation import evaluate_table
+
+    design = _load_design(design_path)
+    evaluate_table(_actor(policy_dir, controller, design), design, episodes, seed, out_dir, workers, horizon)
+    click.echo((Path(out_dir) / "table.md").read_text())
+
+
+@evaluate_cmd.command("map")
+@_common_eval_options
+def evaluate_map_cmd(policy_dir, controller, design_path, episodes, seed, workers, out_dir) -> None:
+    """Primitive I's success map over the back robot's start positions (Figure 4.2)."""
+    from roach_design.evaluation import primitive_i_map
+
+    design = _load_design(design_path)
+    points = primitive_i_map(_actor(policy_dir, controller, design), design, episodes, seed, out_dir, workers)
+    for p in points:
+        click.echo(f"  ({p['x2']:+.2f}, {p['y2']:+.2f})  {p['success_rate']:.2f}")
 
 
 @main.group()

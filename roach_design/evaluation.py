@@ -77,10 +77,16 @@ class EvalResult:
     summary: dict[str, Any] = field(default_factory=dict)
 
 
-def summarize(paths: list[Path]) -> dict[str, Any]:
+def goal_state(scenario: str) -> str:
+    """Primitive I's goal is alignment (magnets active, as the paper); the others' is the top."""
+    return str(Outcome.ALIGNED) if scenario == "I" else str(Outcome.SUCCESS)
+
+
+def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
     n = len(paths)
     outcomes = Counter(p.info["outcome"] for p in paths)
-    successes = outcomes.get(str(Outcome.SUCCESS), 0)
+    goal = goal_state(scenario)
+    successes = sum(goal in p.info.get("states", [p.info["outcome"]]) for p in paths)
     lo, hi = wilson_interval(successes, n)
     transitions: Counter[tuple[str, str]] = Counter()
     for p in paths:
@@ -93,6 +99,7 @@ def summarize(paths: list[Path]) -> dict[str, Any]:
     times = [p.time_to_success_s for p in paths if p.time_to_success_s is not None]
     return {
         "episodes": n,
+        "goal": goal,
         "successes": successes,
         "success_rate": successes / n if n else 0.0,
         "success_ci95": [lo, hi],
@@ -131,7 +138,7 @@ def evaluate(actor: Actor, design: Design, scenario: str = "II", episodes: int =
     result = EvalResult(design, scenario, obstacle_name, seed, paths)
     result.summary = {"scenario": scenario, "obstacle": obstacle_name, "seed": seed,
                       "horizon_s": config.horizon_actions * CONTROL_DT_S, "design_hash": design.digest(),
-                      **summarize(paths)}
+                      **summarize(paths, scenario)}
     return result
 
 
@@ -168,4 +175,85 @@ def write_result(result: EvalResult, out_dir: str | FsPath) -> dict[str, FsPath]
     pq.write_table(episodes_table(result), tmp)
     tmp.replace(episodes_path)  # atomic: never a half-written file
     summary_path.write_text(json.dumps(result.summary, indent=2) + "\n")
-    return {"episodes": episodes_path, "summary": summary_path}
+    from roach_design import plots
+
+    diagram = plots.transition_diagram(result.summary, out / "transitions.png")
+    times = [p.time_to_success_s for p in result.paths if p.time_to_success_s is not None]
+    hist = plots.time_to_success_histogram(times, out / "time_to_success.png")
+    return {"episodes": episodes_path, "summary": summary_path, "transitions": diagram, "time_to_success": hist}
+
+
+# --- the paper's Table 4.1 ----------------------------------------------------------------
+TABLE_OBSTACLES = ["slope:20", "slope:30", "slope:40", "slope:50", "step:0.03", "step:0.04", "step:0.05", "step:0.06"]
+# Rows as the paper's; its "Start" (two robots aligned in front of the obstacle) is the
+# state this package calls "Aligned" (primitive II's start).
+TABLE_ROWS = [("Aligned", "Flip Over"), ("Aligned", "Lateral"), ("Aligned", "Pitched Up"), ("Aligned", "Success"),
+              ("Pitched Up", "Aligned"), ("Pitched Up", "Flip Over"), ("Pitched Up", "Lateral"),
+              ("Pitched Up", "Success")]
+PAPER_TABLE = {  # Table 4.1, columns in TABLE_OBSTACLES order; None where the paper has "-"
+    ("Aligned", "Flip Over"): [None, None, None, 0.007, None, 0.022, 0.032, 0.0585],
+    ("Aligned", "Lateral"): [0.014, 0.029, 0.023, 0.034, 0.0045, 1, 0.016, None],
+    ("Aligned", "Pitched Up"): [None, 0.971, 0.977, 0.959, 0.9955, 0.978, 0.952, 0.9415],
+    ("Aligned", "Success"): [0.986, None, None, None, None, None, None, None],
+    ("Pitched Up", "Aligned"): [None, 0.0193, 0.066, 0.2831, 0.0571, 0.124, 0.0463, 0.0098],
+    ("Pitched Up", "Flip Over"): [None, 0.0482, 0.211, 0.1456, 0.0056, 0.044, 0.399, 0.5759],
+    ("Pitched Up", "Lateral"): [None, 0.0675, 0.283, 0.2063, 0.0123, 0.072, 0.0347, 0.0443],
+    ("Pitched Up", "Success"): [None, 0.865, 0.44, 0.365, 0.925, 0.76, 0.52, 0.37],
+}
+
+
+def evaluate_table(actor: Actor, design: Design, episodes: int, seed: int, out_dir: str | FsPath,
+                   workers: int = 2, horizon_s: float | None = None) -> dict[str, Any]:
+    """Primitive II+III on the paper's eight obstacles; Markdown and CSV beside the paper."""
+    from roach_design import plots
+
+    out = FsPath(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summaries = {}
+    base = design.replace(**{"arena.slope_height_m": 0.05})  # the paper's slopes are 5 cm tall
+    with Sampler(base, env_config_for("II", horizon_s), n_workers=workers) as sampler:
+        for obstacle in TABLE_OBSTACLES:
+            res = evaluate(actor, base, "II", episodes, seed, horizon_s, obstacle, sampler=sampler)
+            summaries[obstacle] = res.summary
+            plots.transition_diagram(res.summary, out / f"transitions_{obstacle.replace(':', '_')}.png")
+    header = "| From | To | " + " | ".join(TABLE_OBSTACLES) + " |"
+    md = ["# Transition probabilities (ours [95% CI] / paper's Table 4.1)", "",
+          f"{episodes} episodes per obstacle from primitive II's start, seed {seed}. The paper's "
+          "'Start' is our 'Aligned'.", "", header, "|" + " --- |" * (len(TABLE_OBSTACLES) + 2)]
+    csv = ["from,to,obstacle,probability,ci_low,ci_high,count,paper"]
+    for row in TABLE_ROWS:
+        cells = []
+        for j, obstacle in enumerate(TABLE_OBSTACLES):
+            t = next((t for t in summaries[obstacle]["transitions"] if (t["from"], t["to"]) == row), None)
+            paper = PAPER_TABLE[row][j]
+            ours = f"{t['probability']:.3f} [{t['ci95'][0]:.2f}, {t['ci95'][1]:.2f}]" if t else "-"
+            cells.append(f"{ours} / {paper if paper is not None else '-'}")
+            csv.append(",".join(str(v) for v in (row[0], row[1], obstacle,
+                                                  t["probability"] if t else "", t["ci95"][0] if t else "",
+                                                  t["ci95"][1] if t else "", t["count"] if t else 0,
+                                                  "" if paper is None else paper)))
+        md.append(f"| {row[0]} | {row[1]} | " + " | ".join(cells) + " |")
+    (out / "table.md").write_text("\n".join(md) + "\n")
+    (out / "table.csv").write_text("\n".join(csv) + "\n")
+    (out / "table.json").write_text(json.dumps(summaries, indent=1) + "\n")
+    return summaries
+
+
+def primitive_i_map(actor: Actor, design: Design, episodes: int, seed: int, out_dir: str | FsPath,
+                    workers: int = 2, positions: list[tuple[float, float]] | None = None) -> list[dict[str, float]]:
+    """Figure 4.2: P(magnets engage within 10 s) for back-robot starts around the front robot."""
+    from roach_design import plots
+
+    positions = positions or [(x, y) for x in (-0.15, -0.2, -0.3, -0.4) for y in (-0.1, 0.0, 0.1)]
+    points = []
+    with Sampler(design, env_config_for("I"), n_workers=workers) as sampler:
+        for x2, y2 in positions:
+            res = evaluate(actor, design, "I", episodes, seed, start_xy=(x2, y2), sampler=sampler)
+            lo, hi = res.summary["success_ci95"]
+            points.append({"x2": x2, "y2": y2, "success_rate": res.summary["success_rate"], "ci_low": lo,
+                           "ci_high": hi, "episodes": episodes})
+    out = FsPath(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    plots.success_map(points, out / "primitive_I_map.png")
+    (out / "primitive_I_map.json").write_text(json.dumps(points, indent=1) + "\n")
+    return points

@@ -165,7 +165,7 @@ def test_evaluate_command_is_deterministic_and_writes_its_files(tmp_path) -> Non
         out = tmp_path / f"run{k}"
         res = subprocess.run(
             [sys.executable, "-m", "roach_design.cli", "evaluate", "--controller", "scripted", "--scenario", "III",
-             "--episodes", "4", "--seed", "7", "--out", str(out), "--json"],
+             "--episodes", "4", "--seed", "7", "--workers", "0", "--out", str(out), "--json"],
             capture_output=True, text=True, check=True, cwd=tmp_path,
         )
         outs.append(json.loads(res.stdout))

@@ -1,0 +1,89 @@
+"""Evaluation outputs: the paper's table, the primitive I map, pictures, clear refusals."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from point_mass import PointMass
+
+from policies import checkpoint
+from policies.trpo import TRPO
+from roach_design.design import Design
+from roach_design.evaluation import TABLE_OBSTACLES, evaluate, evaluate_table, primitive_i_map, write_result
+from roach_design.scripted import ScriptedClimber
+
+
+def _png_ok(path) -> bool:
+    return path.exists() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 2000
+
+
+def test_table_has_every_obstacle_and_the_papers_numbers(tmp_path) -> None:
+    summaries = evaluate_table(ScriptedClimber(), Design(), episodes=2, seed=1, out_dir=tmp_path, workers=0,
+                               horizon_s=4.0)
+    assert list(summaries) == TABLE_OBSTACLES
+    md = (tmp_path / "table.md").read_text()
+    assert "| Pitched Up | Success |" in md and "0.52" in md and "slope:50" in md  # the paper's 5 cm figure
+    csv = pd.read_csv(tmp_path / "table.csv")
+    assert set(csv["obstacle"]) == set(TABLE_OBSTACLES) and len(csv) == 8 * 8
+    for obstacle in TABLE_OBSTACLES:
+        assert _png_ok(tmp_path / f"transitions_{obstacle.replace(':', '_')}.png")
+
+
+def test_primitive_i_map_and_pictures(tmp_path) -> None:
+    points = primitive_i_map(ScriptedClimber(), Design(), episodes=2, seed=0, out_dir=tmp_path, workers=0,
+                             positions=[(-0.15, 0.0), (-0.3, 0.1)])
+    assert [(p["x2"], p["y2"]) for p in points] == [(-0.15, 0.0), (-0.3, 0.1)]
+    assert all(0 <= p["success_rate"] <= 1 for p in points)
+    assert _png_ok(tmp_path / "primitive_I_map.png")
+    result = evaluate(ScriptedClimber(), Design(), "III", episodes=3, seed=2, workers=0)
+    files = write_result(result, tmp_path / "run")
+    assert _png_ok(files["transitions"]) and _png_ok(files["time_to_success"])
+    df = pd.read_parquet(files["episodes"])
+    assert df["seed"].tolist() == [p.seed for p in result.paths] and df["states"].map(len).min() >= 1
+    assert json.loads(files["summary"].read_text())["success_ci95"][0] <= result.summary["success_rate"]
+
+
+def test_primitive_i_counts_alignment_as_its_goal() -> None:
+    result = evaluate(ScriptedClimber(), Design(), "I", episodes=3, seed=0, start_xy=(-0.15, 0.0), workers=0)
+    assert result.summary["goal"] == "Aligned"
+    aligned = sum("Aligned" in p.info["states"] for p in result.paths)
+    assert result.summary["successes"] == aligned
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "roach_design.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_policy_folders_that_are_not_checkpoints_are_refused(tmp_path) -> None:
+    res = _cli("evaluate", "--policy", str(tmp_path), "--episodes", "1", cwd=tmp_path)
+    assert res.returncode == 2 and "checkpoint folder" in res.stderr and "Traceback" not in res.stderr
+    torch.manual_seed(0)
+    checkpoint.save(TRPO(PointMass.obs_dim, PointMass.act_dim), tmp_path / "pm")
+    res = _cli("evaluate", "--policy", str(tmp_path / "pm"), "--episodes", "1", cwd=tmp_path)
+    assert res.returncode == 2 and "29 observations" in res.stderr and "has 4" in res.stderr
+    res = _cli("evaluate", "--controller", "scripted", "--obstacle", "wall:3", "--episodes", "1", cwd=tmp_path)
+    assert res.returncode == 2 and "--obstacle" in res.stderr
+
+
+def test_a_checkpoint_evaluates_the_same_in_one_process_and_on_two_workers(tmp_path) -> None:
+    from roach_design.env import ACT_DIM, OBS_DIM
+
+    torch.manual_seed(0)
+    checkpoint.save(TRPO(OBS_DIM, ACT_DIM), tmp_path / "ck")
+    runs = [_cli("evaluate", "--policy", str(tmp_path / "ck"), "--scenario", "II", "--episodes", "3",
+                 "--horizon", "2", "--seed", "4", "--workers", str(w), "--json", cwd=tmp_path) for w in (0, 2)]
+    assert runs[0].returncode == 0, runs[0].stderr
+    assert json.loads(runs[0].stdout) == json.loads(runs[1].stdout)
+    assert np.isfinite(json.loads(runs[0].stdout)["success_rate"])
+
+
+@pytest.mark.parametrize("scenario", ["full", "I", "II", "III"])
+def test_each_scenario_runs(scenario) -> None:
+    result = evaluate(ScriptedClimber(), Design(), scenario, episodes=1, seed=0, horizon_s=1.0, workers=0)
+    assert result.summary["episodes"] == 1 and 1 <= result.paths[0].length <= 10
