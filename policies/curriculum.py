@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from roach_design.design import Design, DesignError
-from roach_design.env import EnvConfig
+from roach_design.env import EnvConfig, RewardWeights
 
 DEFAULT_CURRICULUM = Path(__file__).with_name("curriculum.toml")
 
@@ -33,6 +33,8 @@ class Stage:
     imitation_episodes: int = 100
     imitation_epochs: int = 50
     imitation_noise: float = 0.3
+    height_weight: float = 1.0  # weight of R4's z terms (metres); see curriculum.toml
+    yaw_weight: float = 0.1  # p of R3
 
     def design(self, base: Design) -> Design:
         return base.replace(**{
@@ -42,8 +44,10 @@ class Stage:
         })
 
     def env_config(self) -> EnvConfig:
+        weights = RewardWeights(height=self.height_weight, yaw=self.yaw_weight)
         return EnvConfig(start=self.start, reward=self.reward, connections=self.connections,
-                         horizon_actions=self.horizon_actions)
+                         horizon_actions=self.horizon_actions, weights=weights,
+                         terminate_on_success=self.kind == "imitate")
 
     def plateaued(self, returns: list[float]) -> bool:
         w = self.plateau_window

@@ -70,7 +70,9 @@ def imitate(algo: TRPO, stage: Stage, design: Design, sampler: Sampler, seed: in
             opt.step()
     with torch.no_grad():
         mse = float(((algo.policy.mean_net(x) - y) ** 2).mean())
-    return {"imitation_mse": mse, "imitation_samples": float(len(x)), "teacher_success": success_estimate(paths)}
+    check = sampler.episodes(algo.actor(deterministic=True), seeds[:20], design=design, config=stage.env_config())
+    return {"imitation_mse": mse, "imitation_samples": float(len(x)), "teacher_success": success_estimate(paths),
+            "clone_success": success_estimate(check)}
 
 
 class NoisyTeacher:

@@ -56,3 +56,30 @@ def bench_trpo(workers: int = 2, seed: int = 0) -> dict[str, Any]:
     total = stats["sample_s"] + stats["update_s"]
     return {"sample_s": stats["sample_s"], "update_s": stats["update_s"], "update_fraction": stats["update_s"] / total,
             "actions": stats["actions"], "torch_threads": torch.get_num_threads()}
+
+
+def bench_trial(spec_path: str) -> dict[str, Any]:
+    """One real trial of a spec in a throw-away study: where a trial's time goes."""
+    import os
+    import tempfile
+
+    import optuna
+
+    from search import study as studies
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    with tempfile.TemporaryDirectory() as tmp:
+        old = os.environ.get(studies.RUNS_ENV)
+        os.environ[studies.RUNS_ENV] = tmp
+        try:
+            studies.create("bench", spec_path)
+            st = studies.run("bench", 1)
+        finally:
+            if old is None:
+                os.environ.pop(studies.RUNS_ENV, None)
+            else:
+                os.environ[studies.RUNS_ENV] = old
+        t = st.trials[0]
+        times = t.user_attrs.get("timings_s", {})
+    total = times.get("total_s", float("nan"))
+    return {**times, "state": t.state.name, "trials_per_hour": 3600.0 / total, "value": t.values}

@@ -215,6 +215,137 @@ def train_finetune_cmd(policy_dir, design_path, iterations, seed, batch_actions,
 
 
 @main.group()
+def study() -> None:
+    """Design studies: Optuna over the mechanism, results in Parquet."""
+
+
+@study.command("create")
+@click.argument("name")
+@click.option("--spec", "spec_path", required=True, type=click.Path(dir_okay=False), help="study spec TOML")
+@click.option("--storage", default=None, help="Optuna storage URL (default: SQLite under runs/studies/NAME)")
+@click.option("--load-if-exists", is_flag=True, help="reuse an existing study of that name")
+def study_create(name, spec_path, storage, load_if_exists) -> None:
+    """Create a study from a spec."""
+    import optuna
+
+    from search.study import create, run_dir
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    create(name, spec_path, storage, load_if_exists)
+    click.echo(f"study {name}: run folder {run_dir(name)}")
+
+
+class _Progress:
+    """Live display: trials done, best so far, the current trial's stage."""
+
+    def __init__(self, total: int) -> None:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(), transient=False)
+        self.task = self.progress.add_task("starting", total=total)
+        self.best = "best: -"
+
+    def on_stage(self, number: int, stage: str) -> None:
+        self.progress.update(self.task, description=f"trial {number}: {stage:<9}  {self.best}")
+
+    def on_trial(self, study, trial) -> None:
+        import optuna
+
+        try:
+            best = study.best_trials if len(study.directions) > 1 else [study.best_trial]
+            self.best = "best: " + ", ".join(f"#{t.number} {t.values[0]:.1%}" for t in best[:3])
+        except ValueError:
+            pass
+        state = trial.state.name.lower()
+        value = f" {trial.values[0]:.1%}" if trial.state == optuna.trial.TrialState.COMPLETE else ""
+        self.progress.console.print(f"trial {trial.number} {state}{value}"
+                                    + (f" ({trial.user_attrs['fail_reason']})" if "fail_reason" in trial.user_attrs
+                                       else ""))
+        self.progress.advance(self.task)
+
+
+@study.command("run")
+@click.argument("name")
+@click.option("--trials", "n_trials", required=True, type=int)
+@click.option("--workers", default=1, show_default=True, help="trial processes (1: one trial at a time on both cores)")
+@click.option("--timeout", type=float, default=None, help="stop starting trials after this many seconds")
+@click.option("--storage", default=None)
+def study_run(name, n_trials, workers, timeout, storage) -> None:
+    """Run trials with a live progress display."""
+    import optuna
+
+    from search.study import run
+
+    optuna.logging.set_verbosity(optuna.logging.ERROR)  # the progress display reports each trial
+    prog = _Progress(n_trials) if workers <= 1 else None
+    if prog:
+        with prog.progress:
+            run(name, n_trials, workers, timeout, storage, prog)
+    else:
+        run(name, n_trials, workers, timeout, storage)
+    _print_status(name, storage, False)
+
+
+def _print_status(name, storage, as_json) -> None:
+    import json
+
+    from search.study import status
+
+    s = status(name, storage)
+    if as_json:
+        click.echo(json.dumps(s, default=str))
+        return
+    click.echo(f"study {name} ({s['storage']}): {s['trials']} trials " + ", ".join(f"{k.lower()} {v}"
+                                                                                  for k, v in s["states"].items()))
+    for b in s.get("best", []):
+        ci = b["success_ci95"] or [float("nan")] * 2
+        click.echo(f"  best #{b['trial']}: success {b['values'][0]:.1%} (95% CI {ci[0]:.1%} to {ci[1]:.1%})"
+                   + (f", secondary {b['values'][1]:.3g}" if len(b["values"]) > 1 else ""))
+        for k, v in b["params"].items():
+            click.echo(f"      {k} = {v:.4g}" if isinstance(v, float) else f"      {k} = {v}")
+    if "importances" in s:
+        click.echo("  parameter importance:")
+        for k, v in s["importances"].items():
+            click.echo(f"      {k:<32} {v:.3f}")
+    for f in s.get("failures", []):
+        click.echo(f"  failed #{f['trial']}: {f['reason']}")
+
+
+@study.command("status")
+@click.argument("name")
+@click.option("--storage", default=None)
+@click.option("--json", "as_json", is_flag=True)
+def study_status(name, storage, as_json) -> None:
+    """Trials by state, the best trial and its interval, parameter importances."""
+    _print_status(name, storage, as_json)
+
+
+@study.command("dashboard")
+@click.argument("name")
+@click.option("--port", default=8080, show_default=True)
+@click.option("--storage", default=None)
+def study_dashboard(name, port, storage) -> None:
+    """optuna-dashboard on 127.0.0.1 with the trials' artifacts."""
+    from search.study import dashboard
+
+    click.echo(f"optuna-dashboard for {name} on http://127.0.0.1:{port}/ (Ctrl-C to stop)")
+    dashboard(name, port, storage)
+
+
+@study.command("export-best")
+@click.argument("name")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--storage", default=None)
+def study_export_best(name, out_dir, storage) -> None:
+    """The best design's scene.xml, design.toml, build_sheet.md, policy and evaluation."""
+    from search.study import export_best
+
+    for folder in export_best(name, out_dir, storage):
+        click.echo(f"exported {folder}")
+
+
+@main.group()
 def bench() -> None:
     """Speed and memory benchmarks (ratios measured in one run)."""
 
@@ -256,6 +387,23 @@ def bench_trpo_cmd(workers: int, seed: int, as_json: bool) -> None:
         return
     click.echo(f"sampling {res['sample_s']:.2f} s, update {res['update_s']:.3f} s "
                f"({res['update_fraction']:.1%} of the iteration; target < 10%)")
+
+
+@bench.command("trial")
+@click.option("--spec", "spec_path", default="studies/magnets-and-tether.toml", show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
+    """One trial at the spec's budget: build, fine-tune and evaluation time, trials per hour."""
+    import json
+
+    from roach_design.bench import bench_trial
+
+    res = bench_trial(spec_path)
+    if as_json:
+        click.echo(json.dumps(res))
+        return
+    click.echo(f"build {res['build_s']:.1f} s, fine-tune {res['finetune_s']:.1f} s, evaluation {res['eval_s']:.1f} s:"
+               f" {res['total_s']:.1f} s a trial, {res['trials_per_hour']:.0f} trials/hour (target <= 90 s)")
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ class DesignError(ValueError):
 
     def __init__(self, path: str, value: Any, allowed: str) -> None:
         self.path, self.value, self.allowed = path, value, allowed
-        super().__init__(f"design field '{path}' = {value!r} is not allowed: {allowed}")
+        super().__init__(f"'{path}' = {value!r} is not allowed: {allowed}")
 
 
 def _num(lo: float, hi: float, doc: str, default: float) -> Any:

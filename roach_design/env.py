@@ -89,6 +89,9 @@ class EnvConfig:
     lateral_yaw_rad: float = math.radians(60.0)  # heading beyond this for 1 s: Lateral
     lateral_hold_actions: int = 10
     release_margin_m: float = 0.01  # hind end within this of the edge: release all
+    # Evaluation ends an episode on success; training keeps going, so that reaching the
+    # top is not cut short of the rewards it earns there (forward running, height).
+    terminate_on_success: bool = True
 
     def __post_init__(self) -> None:
         from roach_design.design import DesignError
@@ -197,7 +200,8 @@ class ClimbEnv:
         if self.state != self._states[-1]:
             self._states.append(self.state)
         self._obs = self._observe()
-        terminated = self.state in ABSORBING
+        terminated = self.state in ABSORBING and (
+            self.state != Outcome.SUCCESS or self.config.terminate_on_success)
         truncated = not terminated and self._t >= self.config.horizon_actions
         info.update(reward_terms=terms, outcome=str(self.state), magnets=self._magnets_on.tolist(),
                     tether_attached=ix.tether_attached(), time_s=self._t * CONTROL_DT_S)

@@ -1,0 +1,116 @@
+"""One Optuna trial: design -> model -> fine-tune -> evaluation -> value, attributes, files."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import optuna
+from optuna.artifacts import FileSystemArtifactStore, upload_artifact
+
+from search.spec import StudySpec, secondary_value
+from search.store import ResultStore
+
+UNSTABLE_LIMIT = 0.5  # a design whose episodes blow up more often than this has failed
+
+
+class TrialFailed(RuntimeError):
+    """A design that cannot be built or simulated; the study records it and goes on."""
+
+
+def _outcome_columns(summary: dict[str, Any]) -> dict[str, float]:
+    return {f"outcome_{k.lower().replace(' ', '_')}": v for k, v in summary["outcome_fractions"].items()}
+
+
+class Objective:
+    def __init__(self, spec: StudySpec, run_dir: str | Path, sampling_workers: int = 2, worker_id: str = "main",
+                 on_stage: Callable[[int, str], None] | None = None) -> None:
+        self.spec, self.run_dir = spec, Path(run_dir)
+        self.sampling_workers, self.worker_id = sampling_workers, worker_id
+        self.store = ResultStore(self.run_dir / "results")
+        self.artifacts = FileSystemArtifactStore(str(self._mkdir(self.run_dir / "artifacts")))
+        self.on_stage = on_stage or (lambda n, s: None)
+
+    @staticmethod
+    def _mkdir(p: Path) -> Path:
+        p.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def __call__(self, trial: optuna.Trial) -> float | tuple[float, float]:
+        from policies.checkpoint import load_actor
+        from policies.train import fine_tune
+        from roach_design.design import DesignError
+        from roach_design.evaluation import env_config_for, episodes_table, evaluate
+        from roach_design.export import export_design
+
+        spec, t0 = self.spec, time.perf_counter()
+        row: dict[str, Any] = {"trial": trial.number, "worker": self.worker_id, "pruned": False}
+        trial.set_user_attr("worker", self.worker_id)
+        trial_dir = self._mkdir(self.run_dir / "trials" / f"{trial.number:06d}")
+        timings = {"build_s": 0.0, "finetune_s": 0.0, "eval_s": 0.0}
+        values = {p.path: p.suggest(trial) for p in spec.space if not p.fixed}
+        try:
+            self.on_stage(trial.number, "build")
+            try:
+                design = spec.design(values)
+                paths = export_design(design, trial_dir / "design")
+            except DesignError as exc:
+                raise TrialFailed(f"design refused: {exc}") from None
+            except Exception as exc:  # a model that MuJoCo will not compile
+                raise TrialFailed(f"model failed to build: {type(exc).__name__}: {exc}") from None
+            row.update({k: (str(v) if isinstance(v, str) else v) for k, v in design.to_dict().items()})
+            row["design_hash"] = design.digest()
+            timings["build_s"] = time.perf_counter() - t0
+
+            self.on_stage(trial.number, "fine-tune")
+            t1 = time.perf_counter()
+            config = env_config_for(spec.scenario, spec.horizon_s)
+            policy_dir = trial_dir / "policy"
+            if spec.finetune_iterations > 0:
+                def report(i: int, stats: dict[str, Any]) -> None:
+                    if (i + 1) % spec.report_every == 0 and len(spec.directions) == 1:
+                        trial.report(stats["success_estimate"], i)
+                        if trial.should_prune():
+                            raise optuna.TrialPruned(f"pruned after {i + 1} fine-tune iterations")
+
+                fine_tune(spec.base_policy, design, spec.finetune_iterations, spec.seed, policy_dir, config=config,
+                          workers=self.sampling_workers, batch_actions=spec.finetune_batch_actions, report=report)
+            else:
+                shutil.copytree(spec.base_policy, policy_dir, dirs_exist_ok=True)
+            timings["finetune_s"] = time.perf_counter() - t1
+
+            self.on_stage(trial.number, "evaluate")
+            t2 = time.perf_counter()
+            actor = load_actor(policy_dir)
+            result = evaluate(actor, design, spec.scenario, spec.eval_episodes, spec.seed, spec.horizon_s,
+                              spec.obstacle, workers=self.sampling_workers)
+            timings["eval_s"] = time.perf_counter() - t2
+            s = result.summary
+            unstable = s["terminations"].get("unstable", 0) / s["episodes"]
+            if unstable > UNSTABLE_LIMIT:
+                raise TrialFailed(f"physics unstable in {unstable:.0%} of the episodes")
+            lo, hi = s["success_ci95"]
+            secondary = secondary_value(design, spec.secondary_objective) if spec.secondary_objective else None
+            row.update(success_rate=s["success_rate"], ci_low=lo, ci_high=hi, secondary=secondary,
+                       **_outcome_columns(s), state="COMPLETE", **timings, total_s=time.perf_counter() - t0)
+            for key, value in (("success_ci95", [lo, hi]), ("outcome_fractions", s["outcome_fractions"]),
+                               ("timings_s", {**timings, "total_s": row["total_s"]}),
+                               ("unstable_fraction", unstable), ("design_hash", design.digest())):
+                trial.set_user_attr(key, value)
+            for f in (paths["scene"], paths["build_sheet"], paths["design"], policy_dir / "weights.npz",
+                      policy_dir / "checkpoint.json"):
+                upload_artifact(artifact_store=self.artifacts, file_path=str(f), study_or_trial=trial)
+            self.store.write_trial(row, episodes_table(result))
+            return (s["success_rate"], secondary) if secondary is not None else s["success_rate"]
+        except optuna.TrialPruned:
+            row.update(state="PRUNED", pruned=True, **timings, total_s=time.perf_counter() - t0)
+            self.store.write_trial(row)
+            raise
+        except TrialFailed as exc:
+            trial.set_user_attr("fail_reason", str(exc))
+            row.update(state="FAIL", fail_reason=str(exc), **timings, total_s=time.perf_counter() - t0)
+            self.store.write_trial(row)
+            raise

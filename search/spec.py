@@ -1,0 +1,228 @@
+"""Study specs: a TOML file naming the search space over Design fields, task and budget."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import optuna
+
+from roach_design.design import FIELD_PATHS, Design, DesignError, bounds, field_info
+from roach_design.evaluation import SCENARIO_STARTS, apply_obstacle
+
+SECONDARY_OBJECTIVES = ("total_magnet_force_n", "max_tension_n")
+SAMPLERS = ("tpe", "random", "nsga2")
+PRUNERS = ("none", "median", "successive-halving")
+TOP_KEYS = {"study", "task", "budget", "sampler", "pruner", "objectives", "space"}
+
+
+@dataclass(frozen=True)
+class Param:
+    """One searched (or fixed) design field."""
+
+    path: str
+    low: float | None = None
+    high: float | None = None
+    log: bool = False
+    step: float | None = None
+    choices: tuple[Any, ...] | None = None
+    value: Any = None
+    integer: bool = False
+
+    @property
+    def fixed(self) -> bool:
+        return self.low is None and self.choices is None
+
+    def suggest(self, trial: optuna.Trial) -> Any:
+        if self.fixed:
+            return self.value
+        if self.choices is not None:
+            return trial.suggest_categorical(self.path, list(self.choices))
+        if self.integer:
+            return trial.suggest_int(self.path, int(self.low), int(self.high), log=self.log, step=int(self.step or 1))
+        return trial.suggest_float(self.path, self.low, self.high, log=self.log, step=self.step)
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    space: tuple[Param, ...]
+    scenario: str = "full"
+    obstacle: str = "step:0.05"
+    horizon_s: float = 30.0
+    finetune_iterations: int = 4
+    finetune_batch_actions: int = 2000
+    eval_episodes: int = 40
+    report_every: int = 1
+    sampler: str = "tpe"
+    sampler_startup_trials: int = 5
+    pruner: str = "median"
+    pruner_startup_trials: int = 3
+    pruner_warmup_steps: int = 1
+    seed: int = 0
+    secondary_objective: str | None = None
+    base_policy: str = "policies/base"
+    source: str = field(default="", compare=False)  # the TOML text, kept with the study
+
+    @property
+    def directions(self) -> list[str]:
+        return ["maximize"] + (["minimize"] if self.secondary_objective else [])
+
+    def design(self, values: dict[str, Any]) -> Design:
+        """The trial's design: paper defaults, fixed values, then the sampled ones."""
+        fixed = {p.path: p.value for p in self.space if p.fixed}
+        return apply_obstacle(Design.from_dict({**fixed, **values}), self.obstacle)
+
+    def make_sampler(self) -> optuna.samplers.BaseSampler:
+        if self.sampler == "random":
+            return optuna.samplers.RandomSampler(seed=self.seed)
+        if self.sampler == "nsga2":
+            return optuna.samplers.NSGAIISampler(seed=self.seed)
+        return optuna.samplers.TPESampler(seed=self.seed, n_startup_trials=self.sampler_startup_trials,
+                                          multivariate=True)
+
+    def make_pruner(self) -> optuna.pruners.BasePruner:
+        if self.pruner == "none" or self.secondary_objective:
+            return optuna.pruners.NopPruner()  # Optuna cannot prune multi-objective trials
+        if self.pruner == "successive-halving":
+            return optuna.pruners.SuccessiveHalvingPruner(min_resource=max(1, self.pruner_warmup_steps))
+        return optuna.pruners.MedianPruner(n_startup_trials=self.pruner_startup_trials,
+                                           n_warmup_steps=self.pruner_warmup_steps)
+
+
+def secondary_value(design: Design, name: str) -> float:
+    if name == "total_magnet_force_n":
+        return 2 * design.magnets.pull_force_n
+    if name == "max_tension_n":
+        return design.tether.max_tension_n
+    raise KeyError(name)
+
+
+def _param(path: str, raw: Any) -> Param:
+    if path not in FIELD_PATHS:
+        raise DesignError(f"space.{path}", raw, f"a design field; known: {', '.join(FIELD_PATHS)}")
+    f = field_info(path)
+    if not isinstance(raw, dict):
+        raw = {"value": raw}
+    allowed = {"low", "high", "log", "step", "choices", "value"}
+    unknown = sorted(set(raw) - allowed)
+    if unknown:
+        raise DesignError(f"space.{path}.{unknown[0]}", raw[unknown[0]], f"one of {', '.join(sorted(allowed))}")
+    kinds = [k for k in ("low", "choices", "value") if k in raw]
+    if len(kinds) != 1 or ("low" in raw) != ("high" in raw):
+        raise DesignError(f"space.{path}", raw, "exactly one of {low, high}, {choices} or {value}")
+    if "min" in f.metadata:
+        lo, hi = float(f.metadata["min"]), float(f.metadata["max"])
+        allowed_range = f"within the design's bounds [{lo:g}, {hi:g}]"
+        if "low" in raw:
+            low, high = raw["low"], raw["high"]
+            for key, v in (("low", low), ("high", high)):
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                    raise DesignError(f"space.{path}.{key}", v, allowed_range)
+            if low > high:
+                raise DesignError(f"space.{path}.low", low, f"at most high ({high})")
+            if raw.get("log") and low <= 0:
+                raise DesignError(f"space.{path}.low", low, "above 0 for a log scale")
+            return Param(path, float(low), float(high), bool(raw.get("log", False)), raw.get("step"))
+        values = raw["choices"] if "choices" in raw else [raw["value"]]
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                raise DesignError(f"space.{path}", v, allowed_range)
+        if "choices" in raw:
+            return Param(path, choices=tuple(float(v) for v in values))
+        return Param(path, value=float(values[0]))
+    allowed_values = f.metadata.get("choices", (True, False))
+    values = raw["choices"] if "choices" in raw else [raw["value"]]
+    for v in values:
+        if v not in allowed_values or type(v) is not type(allowed_values[0]):
+            raise DesignError(f"space.{path}", v, f"one of {', '.join(map(str, allowed_values))}")
+    if "low" in raw:
+        raise DesignError(f"space.{path}", raw, "choices or a value (not a range)")
+    return Param(path, choices=tuple(values)) if "choices" in raw else Param(path, value=values[0])
+
+
+def parse_spec(text: str, where: str = "spec") -> StudySpec:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise DesignError("--spec", where, f"valid TOML ({exc})") from None
+    unknown = sorted(set(data) - TOP_KEYS)
+    if unknown:
+        raise DesignError(unknown[0], data[unknown[0]], f"one of the tables {', '.join(sorted(TOP_KEYS))}")
+    space_raw = data.get("space", {})
+    # TOML nests dotted keys: {"magnets": {"pull_force_n": {...}}}
+    flat: dict[str, Any] = {}
+    for k, v in space_raw.items():
+        if isinstance(v, dict) and not ({"low", "high", "choices", "value"} & set(v)):
+            for sub, vv in v.items():
+                flat[f"{k}.{sub}"] = vv
+        else:
+            flat[k] = v
+    space = tuple(_param(p, raw) for p, raw in flat.items())
+    if not any(not p.fixed for p in space):
+        raise DesignError("space", sorted(flat), "at least one searched field (low/high or choices)")
+    kw: dict[str, Any] = {"space": space, "source": text}
+    tables = {
+        "study": {"seed": "seed", "base_policy": "base_policy"},
+        "task": {"scenario": "scenario", "obstacle": "obstacle", "horizon_s": "horizon_s"},
+        "budget": {"finetune_iterations": "finetune_iterations", "finetune_batch_actions": "finetune_batch_actions",
+                   "eval_episodes": "eval_episodes", "report_every": "report_every"},
+        "sampler": {"kind": "sampler", "n_startup_trials": "sampler_startup_trials"},
+        "pruner": {"kind": "pruner", "n_startup_trials": "pruner_startup_trials",
+                   "n_warmup_steps": "pruner_warmup_steps"},
+        "objectives": {"secondary": "secondary_objective", "primary": None},
+    }
+    for table, keys in tables.items():
+        for k, v in data.get(table, {}).items():
+            if k not in keys:
+                raise DesignError(f"{table}.{k}", v, f"one of {', '.join(keys)}")
+            if keys[k]:
+                kw[keys[k]] = v
+    spec = StudySpec(**kw)
+    _check_spec(spec, data)
+    return spec
+
+
+def _check_spec(spec: StudySpec, data: dict[str, Any]) -> None:
+    if data.get("objectives", {}).get("primary", "success_rate") != "success_rate":
+        raise DesignError("objectives.primary", data["objectives"]["primary"], "success_rate (maximized)")
+    if spec.secondary_objective is not None and spec.secondary_objective not in SECONDARY_OBJECTIVES:
+        raise DesignError("objectives.secondary", spec.secondary_objective, f"one of {', '.join(SECONDARY_OBJECTIVES)}")
+    if spec.scenario not in SCENARIO_STARTS:
+        raise DesignError("task.scenario", spec.scenario, f"one of {', '.join(SCENARIO_STARTS)}")
+    if spec.sampler not in SAMPLERS:
+        raise DesignError("sampler.kind", spec.sampler, f"one of {', '.join(SAMPLERS)}")
+    if spec.pruner not in PRUNERS:
+        raise DesignError("pruner.kind", spec.pruner, f"one of {', '.join(PRUNERS)}")
+    for key, v, lo in (("budget.finetune_iterations", spec.finetune_iterations, 0),
+                       ("budget.finetune_batch_actions", spec.finetune_batch_actions, 1),
+                       ("budget.eval_episodes", spec.eval_episodes, 1), ("budget.report_every", spec.report_every, 1)):
+        if not isinstance(v, int) or v < lo:
+            raise DesignError(key, v, f"an integer of at least {lo}")
+    if not (isinstance(spec.horizon_s, (int, float)) and spec.horizon_s > 0):
+        raise DesignError("task.horizon_s", spec.horizon_s, "a positive number of seconds")
+    try:
+        apply_obstacle(Design(), spec.obstacle)
+    except DesignError as exc:
+        raise DesignError("task.obstacle", spec.obstacle, exc.allowed) from None
+    base = spec.design({})  # fixed values and the obstacle make a valid design
+    # Ranges must also fit the bounds that other fields impose (a magnet on the body, a
+    # channel wider than a robot), unless those other fields are searched too.
+    searched_robot = any(p.path.startswith("robot.") and not p.fixed for p in spec.space)
+    if not searched_robot:
+        for p in spec.space:
+            if p.low is None:
+                continue
+            lo, hi = bounds(base, p.path)
+            for key, v in (("low", p.low), ("high", p.high)):
+                if not lo - 1e-12 <= v <= hi + 1e-12:
+                    raise DesignError(f"space.{p.path}.{key}", v,
+                                      f"within [{lo:g}, {hi:g}] for this design's other fields")
+
+
+def load_spec(path: str | Path) -> StudySpec:
+    p = Path(path)
+    if not p.is_file():
+        raise DesignError("--spec", str(p), "an existing study spec TOML file")
+    return parse_spec(p.read_text(), str(p))

@@ -1,0 +1,131 @@
+"""Studies: spec validation, a real (tiny) study end to end, Parquet rows exactly once, export."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import optuna
+import pandas as pd
+import pyarrow.dataset as ds
+import pytest
+import torch
+
+from policies import checkpoint
+from policies.trpo import TRPO
+from roach_design.design import Design, DesignError
+from roach_design.env import ACT_DIM, OBS_DIM
+from search import study as studies
+from search.spec import load_spec, parse_spec
+
+GOOD = """
+[task]
+scenario = "II"
+horizon_s = 2.0
+[budget]
+finetune_iterations = 1
+finetune_batch_actions = 60
+eval_episodes = 3
+[sampler]
+kind = "random"
+[space]
+"magnets.pull_force_n" = { low = 0.1, high = 1.5, log = true }
+"robot.body_width_m" = { choices = [0.04, 0.06] }
+"magnets.lateral_offset_m" = { choices = [0.01, 0.02] }
+"robot.k_rel" = { value = 9.74 }
+"""
+
+
+def test_shipped_specs_load() -> None:
+    for name in ("quickstart", "magnets-and-tether"):
+        spec = load_spec(f"studies/{name}.toml")
+        assert any(p.path == "robot.k_rel" and p.fixed and p.value == 9.74 for p in spec.space)
+    real = load_spec("studies/magnets-and-tether.toml")
+    searched = {p.path for p in real.space if not p.fixed}
+    assert {"magnets.pull_force_n", "magnets.lateral_offset_m", "magnets.activation_range_m",
+            "tether.front_anchor_x_m", "tether.max_tension_n", "arena.channel_width_m"} <= searched
+
+
+@pytest.mark.parametrize("bad, key", [
+    ('"robot.wings" = { low = 1, high = 2 }', "space.robot.wings"),
+    ('"magnets.pull_force_n" = { low = 0.1, high = 9.0 }', "space.magnets.pull_force_n.high"),
+    ('"magnets.pull_force_n" = { low = 1.0, high = 0.5 }', "space.magnets.pull_force_n.low"),
+    ('"magnets.lateral_offset_m" = { low = 0.0, high = 0.04 }', "space.magnets.lateral_offset_m.high"),
+    ('"magnets.pull_force_n" = { low = 0.1, hgh = 0.5 }', "space.magnets.pull_force_n"),
+    ('"arena.obstacle" = { choices = ["step", "wall"] }', "space.arena.obstacle"),
+])
+def test_bad_specs_name_the_key(bad, key) -> None:
+    with pytest.raises(DesignError) as err:
+        parse_spec("[space]\n" + bad + "\n")
+    assert key in str(err.value)
+    with pytest.raises(DesignError, match="budget.eval_episodes"):
+        parse_spec(GOOD.replace("eval_episodes = 3", "eval_episodes = 0"))
+    with pytest.raises(DesignError, match="sampler.kind"):
+        parse_spec(GOOD.replace('kind = "random"', 'kind = "grid"'))
+    with pytest.raises(DesignError, match="budgt"):
+        parse_spec("[budgt]\nx = 1\n" + GOOD)
+
+
+@pytest.fixture
+def tiny_study(tmp_path, monkeypatch):
+    monkeypatch.setenv(studies.RUNS_ENV, str(tmp_path / "runs"))
+    torch.manual_seed(0)
+    checkpoint.save(TRPO(OBS_DIM, ACT_DIM), tmp_path / "base")
+    spec = tmp_path / "spec.toml"
+    spec.write_text(f'[study]\nbase_policy = "{tmp_path / "base"}"\nseed = 3\n' + GOOD)
+    return spec
+
+
+def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) -> None:
+    studies.create("tiny", tiny_study)
+    with pytest.raises(DesignError, match="load-if-exists"):
+        studies.create("tiny", tiny_study)
+    studies.create("tiny", tiny_study, load_if_exists=True)
+    st = studies.run("tiny", 6, sampling_workers=0)
+    states = [t.state for t in st.trials]
+    complete = [t for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    failed = [t for t in st.trials if t.state == optuna.trial.TrialState.FAIL]
+    assert len(states) == 6 and complete and failed  # 4 cm wide robots cannot carry magnets 2 cm out
+    assert all("lateral_offset_m" in t.user_attrs["fail_reason"] for t in failed)
+    root = studies.run_dir("tiny") / "results"
+    trials = ds.dataset(root / "trials", format="parquet").to_table().to_pandas()
+    assert sorted(trials["trial"]) == list(range(6))  # one row a trial, none twice
+    assert set(trials.loc[trials["state"] == "FAIL", "trial"]) == {t.number for t in failed}
+    done = trials[trials["state"] == "COMPLETE"]
+    assert done["success_rate"].between(0, 1).all() and (done["ci_low"] <= done["ci_high"]).all()
+    assert done["robot.k_rel"].eq(9.74).all()
+    episodes = pd.read_parquet(root / "episodes")
+    assert len(episodes) == 3 * len(complete) and set(episodes["trial"]) == {t.number for t in complete}
+    # common random numbers: every trial met the same starts
+    seeds = episodes.groupby("trial")["seed"].apply(tuple)
+    assert seeds.nunique() == 1
+    for t in complete:
+        assert {"success_ci95", "outcome_fractions", "timings_s"} <= set(t.user_attrs)
+        uploaded = [json.loads(v)["filename"] for k, v in t.system_attrs.items() if k.startswith("artifacts:")]
+        assert {"scene.xml", "build_sheet.md", "weights.npz"} <= set(uploaded)
+
+    s = studies.status("tiny")
+    assert s["states"]["COMPLETE"] == len(complete) and s["best"][0]["trial"] in {t.number for t in complete}
+    out = studies.export_best("tiny", tmp_path / "best")[0]
+    for f in ("scene.xml", "design.toml", "build_sheet.md", "evaluation.json", "policy/weights.npz"):
+        assert (out / f).exists()
+    best = st.best_trial
+    assert Design.load(out / "design.toml").magnets.pull_force_n == pytest.approx(best.params["magnets.pull_force_n"])
+    assert json.loads((out / "evaluation.json").read_text())["trial"] == best.number
+
+
+def test_cli_study_commands(tiny_study, tmp_path) -> None:
+    env = {**__import__("os").environ, studies.RUNS_ENV: str(tmp_path / "runs")}
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "roach_design.cli", "study", *args], capture_output=True,
+                              text=True, cwd=tmp_path, env=env)
+
+    assert cli("create", "c1", "--spec", str(tiny_study)).returncode == 0
+    again = cli("create", "c1", "--spec", str(tiny_study))
+    assert again.returncode == 2 and "load-if-exists" in again.stderr and "Traceback" not in again.stderr
+    missing = cli("status", "nope")
+    assert missing.returncode == 2 and "nope" in missing.stderr
+    bad = cli("status", "c1", "--storage", "postgresql+psycopg://user:secret@127.0.0.1:1/db")
+    assert bad.returncode == 2 and "secret" not in bad.stderr and "127.0.0.1:1" in bad.stderr
