@@ -43,7 +43,8 @@ def _read_log(out: Path) -> list[dict[str, Any]]:
 
 
 def success_estimate(paths: list[Any]) -> float:
-    return float(np.mean([p.info.get("termination") == "success" for p in paths])) if paths else 0.0
+    """Fraction of paths that reached the top (whether or not the episode stopped there)."""
+    return float(np.mean(["Success" in p.info.get("states", ()) for p in paths])) if paths else 0.0
 
 
 def imitate(algo: TRPO, stage: Stage, design: Design, sampler: Sampler, seed: int) -> dict[str, float]:
@@ -139,7 +140,45 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
                               "time_left_s": _time_left(rows, stages, stage_index, stage_iter)})
             done = True
             _save(algo, out, stages, stage_index, stage_iter, True, t_start)
+    if rows:
+        learning_curve(out)
     return out
+
+
+def learning_curve(out_dir: str | Path) -> Path:
+    """``learning_curve.png`` from ``log.parquet``: mean return and success by iteration, stages shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    rows = _read_log(out)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    it = [r["iteration"] for r in rows]
+    ax.plot(it, [r["mean_return"] for r in rows], color="#1e88e5", lw=1.2, label="mean return (batch)")
+    ax.set_xlabel("TRPO iteration (5,000 actions each)")
+    ax.set_ylabel("mean return")
+    ax2 = ax.twinx()
+    ax2.plot(it, [r["success_estimate"] for r in rows], color="#43a047", lw=0.8, alpha=0.8, label="success (batch)")
+    ax2.set_ylim(0, 1)
+    ax2.set_ylabel("success in the batch")
+    start = 0
+    for i, r in enumerate(rows + [None]):
+        if r is None or (i and r["stage"] != rows[i - 1]["stage"]):
+            prev = rows[i - 1]
+            ax.axvspan(rows[start]["iteration"] - 0.5, prev["iteration"] + 0.5, alpha=0.08 if prev["stage_index"] % 2
+                       else 0.0, color="k")
+            ax.text((rows[start]["iteration"] + prev["iteration"]) / 2, ax.get_ylim()[0], prev["stage"], rotation=90,
+                    fontsize=6, va="bottom", ha="center")
+            start = i
+    ax.legend(loc="upper left", fontsize=8)
+    ax2.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    path = out / "learning_curve.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _time_left(rows: list[dict[str, Any]], stages: list[Stage], index: int, it: int) -> float:

@@ -5,16 +5,19 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import optuna
 from optuna.artifacts import FileSystemArtifactStore, upload_artifact
 
+from roach_design.env import RewardWeights
 from search.spec import StudySpec, secondary_value
 from search.store import ResultStore
 
 UNSTABLE_LIMIT = 0.5  # a design whose episodes blow up more often than this has failed
+FINETUNE_HEIGHT_WEIGHT = 10.0  # as the R4 stages of policies/curriculum.toml
 
 
 class TrialFailed(RuntimeError):
@@ -67,7 +70,9 @@ class Objective:
 
             self.on_stage(trial.number, "fine-tune")
             t1 = time.perf_counter()
-            config = env_config_for(spec.scenario, spec.horizon_s)
+            # train as the curriculum's last stage does: heights weighted, no stop at the top
+            config = replace(env_config_for(spec.scenario, spec.horizon_s), terminate_on_success=False,
+                             weights=RewardWeights(height=FINETUNE_HEIGHT_WEIGHT))
             policy_dir = trial_dir / "policy"
             if spec.finetune_iterations > 0:
                 def report(i: int, stats: dict[str, Any]) -> None:
@@ -76,10 +81,10 @@ class Objective:
                         if trial.should_prune():
                             raise optuna.TrialPruned(f"pruned after {i + 1} fine-tune iterations")
 
-                fine_tune(spec.base_policy, design, spec.finetune_iterations, spec.seed, policy_dir, config=config,
+                fine_tune(spec.base_policy_dir, design, spec.finetune_iterations, spec.seed, policy_dir, config=config,
                           workers=self.sampling_workers, batch_actions=spec.finetune_batch_actions, report=report)
             else:
-                shutil.copytree(spec.base_policy, policy_dir, dirs_exist_ok=True)
+                shutil.copytree(spec.base_policy_dir, policy_dir, dirs_exist_ok=True)
             timings["finetune_s"] = time.perf_counter() - t1
 
             self.on_stage(trial.number, "evaluate")

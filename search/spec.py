@@ -66,6 +66,16 @@ class StudySpec:
     source: str = field(default="", compare=False)  # the TOML text, kept with the study
 
     @property
+    def base_policy_dir(self) -> Path:
+        """The spec's base policy; ``policies/base`` falls back to the installed package's copy."""
+        p = Path(self.base_policy)
+        if not p.exists() and self.base_policy.rstrip("/") == "policies/base":
+            import policies
+
+            return Path(policies.__file__).parent / "base"
+        return p
+
+    @property
     def directions(self) -> list[str]:
         return ["maximize"] + (["minimize"] if self.secondary_objective else [])
 

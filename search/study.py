@@ -45,8 +45,14 @@ def _storage(name: str, storage: str | None) -> str:
 
 
 def create(name: str, spec_path: str | Path, storage: str | None = None, load_if_exists: bool = False) -> optuna.Study:
+    from policies.checkpoint import read_meta
+
     _check_name(name)
     spec = load_spec(spec_path)
+    try:
+        read_meta(spec.base_policy_dir)
+    except DesignError as exc:
+        raise DesignError("study.base_policy", spec.base_policy, exc.allowed) from None
     folder = run_dir(name)
     folder.mkdir(parents=True, exist_ok=True)
     url = storage or default_storage(name)
