@@ -265,26 +265,52 @@ class _Progress:
         self.progress.advance(self.task)
 
 
+def _stopped(name: str, storage: str | None) -> None:
+    click.echo("stopped: the running trial is marked failed and runs again on the next 'study run'", err=True)
+    _print_status(name, storage, False)
+    sys.exit(130)
+
+
 @study.command("run")
 @click.argument("name")
-@click.option("--trials", "n_trials", required=True, type=int)
+@click.option("--trials", "n_trials", required=True, type=int, help="trials to run (more, on a study that has some)")
 @click.option("--workers", default=1, show_default=True, help="trial processes (1: one trial at a time on both cores)")
 @click.option("--timeout", type=float, default=None, help="stop starting trials after this many seconds")
 @click.option("--storage", default=None)
 def study_run(name, n_trials, workers, timeout, storage) -> None:
-    """Run trials with a live progress display."""
+    """Run trials with a live progress display; resumes a study where it stopped."""
     import optuna
 
     from search.study import run
 
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # the progress display reports each trial
     prog = _Progress(n_trials) if workers <= 1 else None
-    if prog:
-        with prog.progress:
-            run(name, n_trials, workers, timeout, storage, prog)
-    else:
-        run(name, n_trials, workers, timeout, storage)
+    try:
+        if prog:
+            with prog.progress:
+                run(name, n_trials, workers, timeout, storage, prog)
+        else:
+            run(name, n_trials, workers, timeout, storage)
+    except KeyboardInterrupt:
+        _stopped(name, storage)
     _print_status(name, storage, False)
+
+
+@study.command("worker")
+@click.argument("name")
+@click.option("--storage", default=None, help="the study's storage URL (e.g. postgresql+psycopg://...)")
+@click.option("--trials", "n_trials", type=int, default=None, help="trials for this worker (default: until stopped)")
+@click.option("--timeout", type=float, default=None)
+@click.option("--sampling-workers", default=0, show_default=True, help="sampling processes per trial (0: in-process)")
+@click.option("--heartbeat", "heartbeat_s", type=float, default=None, help="seconds between heartbeats (default 10)")
+def study_worker(name, storage, n_trials, timeout, sampling_workers, heartbeat_s) -> None:
+    """One worker of a distributed study: start as many as you like, on any machines."""
+    from search.study import worker
+
+    try:
+        worker(name, storage, n_trials, timeout, sampling_workers, heartbeat_s)
+    except KeyboardInterrupt:
+        _stopped(name, storage)
 
 
 def _print_status(name, storage, as_json) -> None:

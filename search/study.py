@@ -15,6 +15,7 @@ import optuna
 from roach_design.design import DesignError
 from search.objective import Objective, TrialFailed
 from search.spec import StudySpec, load_spec, parse_spec
+from search.storage import make_storage, redact
 
 RUNS_ENV = "ROACH_DESIGN_RUNS"
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -57,7 +58,7 @@ def create(name: str, spec_path: str | Path, storage: str | None = None, load_if
     folder.mkdir(parents=True, exist_ok=True)
     url = storage or default_storage(name)
     try:
-        study = optuna.create_study(study_name=name, storage=url, directions=spec.directions,
+        study = optuna.create_study(study_name=name, storage=make_storage(url), directions=spec.directions,
                                     sampler=spec.make_sampler(), pruner=spec.make_pruner(),
                                     load_if_exists=load_if_exists)
     except optuna.exceptions.DuplicatedStudyError:
@@ -69,39 +70,57 @@ def create(name: str, spec_path: str | Path, storage: str | None = None, load_if
     return study
 
 
-def load(name: str, storage: str | None = None) -> tuple[optuna.Study, StudySpec]:
+def load(name: str, storage: str | None = None, heartbeat_s: float | None = None) -> tuple[optuna.Study, StudySpec]:
     _check_name(name)
     url = _storage(name, storage)
-    try:
-        summaries = optuna.get_all_study_summaries(storage=url)
-    except Exception as exc:
-        raise DesignError("--storage", _redact(url), f"a reachable Optuna storage ({type(exc).__name__})") from None
-    if name not in {s.study_name for s in summaries}:
-        raise DesignError("NAME", name, f"an existing study in {_redact(url)} (create it with 'study create')")
-    study0 = optuna.load_study(study_name=name, storage=url)
+    if storage is None and not (run_dir(name) / "storage.txt").exists():
+        raise DesignError("NAME", name, f"an existing study (no run folder {run_dir(name)}; 'study create' first)")
+    store = make_storage(url, heartbeat_s)
+    if name not in {s.study_name for s in optuna.get_all_study_summaries(storage=store)}:
+        raise DesignError("NAME", name, f"an existing study in {redact(url)} (create it with 'study create')")
+    study0 = optuna.load_study(study_name=name, storage=store)
     spec = parse_spec(study0.user_attrs["spec_toml"])
-    study = optuna.load_study(study_name=name, storage=url, sampler=spec.make_sampler(), pruner=spec.make_pruner())
+    study = optuna.load_study(study_name=name, storage=store, sampler=spec.make_sampler(), pruner=spec.make_pruner())
     return study, spec
 
 
-def _redact(url: str) -> str:
-    return re.sub(r"(://[^:/@]+):[^@]*@", r"\1:***@", url)
-
-
 def _optimize(name: str, storage: str | None, n_trials: int, timeout: float | None, sampling_workers: int,
-              worker_id: str, on_stage: Any = None, callbacks: list[Any] | None = None) -> None:
-    study, spec = load(name, storage)
+              worker_id: str, on_stage: Any = None, callbacks: list[Any] | None = None,
+              heartbeat_s: float | None = None) -> None:
+    study, spec = load(name, storage, heartbeat_s)
+    _requeue_interrupted(study)
     objective = Objective(spec, run_dir(name), sampling_workers, worker_id, on_stage)
     study.optimize(objective, n_trials=n_trials, timeout=timeout, catch=(TrialFailed,),
                    callbacks=callbacks or [], gc_after_trial=True)
 
 
-def _worker_main(name: str, storage: str | None, n_trials: int, timeout: float | None, worker_id: str) -> None:
+def _requeue_interrupted(study: optuna.Study) -> None:
+    """Trials stopped by Ctrl-C are FAIL without a reason: run them again, once each."""
+    done = set(study.user_attrs.get("requeued", []))
+    again = [t for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.FAIL,))
+             if "fail_reason" not in t.user_attrs and t.number not in done
+             and "failed_trial" not in t.system_attrs and t.params]
+    for t in again:
+        study.enqueue_trial(t.params, user_attrs={"retry_of": t.number})
+    if again:
+        study.set_user_attr("requeued", sorted(done | {t.number for t in again}))
+
+
+def worker(name: str, storage: str | None, n_trials: int | None, timeout: float | None = None,
+           sampling_workers: int = 0, heartbeat_s: float | None = None) -> None:
+    """One of any number of workers on any machines, all pointed at one storage."""
+    import socket
+
     import torch
 
     torch.set_num_threads(1)
     optuna.logging.set_verbosity(optuna.logging.ERROR)
-    _optimize(name, storage, n_trials, timeout, 0, worker_id)
+    _optimize(name, storage, n_trials, timeout, sampling_workers, f"{socket.gethostname()}-{os.getpid()}",
+              heartbeat_s=heartbeat_s)
+
+
+def _worker_main(name: str, storage: str | None, n_trials: int, timeout: float | None, worker_id: str) -> None:
+    worker(name, storage, n_trials, timeout)
 
 
 def run(name: str, n_trials: int, workers: int = 1, timeout: float | None = None, storage: str | None = None,
@@ -131,7 +150,7 @@ def status(name: str, storage: str | None = None) -> dict[str, Any]:
     states: dict[str, int] = {}
     for t in trials:
         states[t.state.name] = states.get(t.state.name, 0) + 1
-    out: dict[str, Any] = {"study": name, "storage": _redact(_storage(name, storage)), "trials": len(trials),
+    out: dict[str, Any] = {"study": name, "storage": redact(_storage(name, storage)), "trials": len(trials),
                            "states": states, "directions": spec.directions}
     complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
     if complete:

@@ -36,3 +36,54 @@ class Sim:
 @pytest.fixture
 def make_sim():
     return Sim
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def postgres_url(tmp_path_factory):
+    """A private PostgreSQL server (Debian's package) on 127.0.0.1 for the session."""
+    import glob
+    import os
+    import shutil
+    import subprocess
+
+    bins = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
+    if not bins:
+        pytest.skip("no PostgreSQL server binaries (Debian package 'postgresql'); .ci/run installs them")
+    import tempfile
+    from pathlib import Path
+
+    bindir = os.path.dirname(bins[-1])
+    root = Path(tempfile.mkdtemp(prefix="roach-pg-"))  # outside pytest's root-only tmp tree
+    data, sock = root / "data", root / "sock"
+    sock.mkdir()
+    prefix: list[str] = []
+    if os.geteuid() == 0:  # the server refuses to run as root
+        if shutil.which("runuser") is None:
+            pytest.skip("running as root without runuser: cannot start PostgreSQL as another user")
+        prefix = ["runuser", "-u", "postgres", "--"]
+        for p in (root, sock):
+            shutil.chown(p, "postgres")
+    port = _free_port()
+    log = root / "server.log"
+    try:
+        subprocess.run([*prefix, f"{bindir}/initdb", "-D", str(data), "-U", "postgres", "--auth=trust", "-E", "UTF8"],
+                       check=True, capture_output=True)
+        subprocess.run([*prefix, f"{bindir}/pg_ctl", "-D", str(data), "-l", str(log), "-w", "-o",
+                        f"-p {port} -k {sock} -c listen_addresses=127.0.0.1 -c max_connections=100", "start"],
+                       check=True, capture_output=True, timeout=60)
+        subprocess.run([*prefix, f"{bindir}/createdb", "-h", "127.0.0.1", "-p", str(port), "-U", "postgres",
+                        "roach"], check=True, capture_output=True)
+    except (subprocess.CalledProcessError, subprocess.TimeoutExpired) as exc:
+        detail = getattr(exc, "stderr", b"") or b""
+        pytest.skip(f"could not start a local PostgreSQL server: {detail.decode(errors='replace')[:300]}")
+    yield f"postgresql+psycopg://postgres@127.0.0.1:{port}/roach"
+    subprocess.run([*prefix, f"{bindir}/pg_ctl", "-D", str(data), "-m", "fast", "stop"], capture_output=True)
+    shutil.rmtree(root, ignore_errors=True)

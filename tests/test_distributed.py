@@ -1,0 +1,125 @@
+"""Many workers on one storage (real PostgreSQL, and SQLite): no trial lost or doubled."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import optuna
+import pandas as pd
+import pytest
+import torch
+
+from policies import checkpoint
+from policies.trpo import TRPO
+from roach_design.env import ACT_DIM, OBS_DIM
+from search import study as studies
+from search.storage import make_storage
+
+SPEC = """
+[study]
+base_policy = "{base}"
+seed = 1
+[task]
+scenario = "II"
+horizon_s = {horizon}
+[budget]
+finetune_iterations = 1
+finetune_batch_actions = 60
+eval_episodes = {episodes}
+[sampler]
+kind = "random"
+[pruner]
+kind = "none"
+[space]
+"magnets.pull_force_n" = {{ low = 0.1, high = 1.5 }}
+"""
+
+
+@pytest.fixture
+def env(tmp_path, monkeypatch):
+    monkeypatch.setenv(studies.RUNS_ENV, str(tmp_path / "runs"))
+    torch.manual_seed(0)
+    checkpoint.save(TRPO(OBS_DIM, ACT_DIM), tmp_path / "base")
+    return {**os.environ, studies.RUNS_ENV: str(tmp_path / "runs")}
+
+
+def _spec(tmp_path, horizon=2.0, episodes=3):
+    p = tmp_path / "spec.toml"
+    p.write_text(SPEC.format(base=tmp_path / "base", horizon=horizon, episodes=episodes))
+    return p
+
+
+def _worker(name, url, trials, env, heartbeat=None):
+    cmd = [sys.executable, "-m", "roach_design.cli", "study", "worker", name, "--storage", url, "--trials", str(trials)]
+    if heartbeat:
+        cmd += ["--heartbeat", str(heartbeat)]
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _rows(name):
+    root = studies.run_dir(name) / "results"
+    return pd.read_parquet(root / "trials"), (pd.read_parquet(root / "episodes") if (root / "episodes").exists()
+                                              else pd.DataFrame(columns=["trial"]))
+
+
+def test_two_workers_share_one_postgres_study(postgres_url, tmp_path, env) -> None:
+    studies.create("pg-pair", _spec(tmp_path), storage=postgres_url)
+    procs = [_worker("pg-pair", postgres_url, 3, env) for _ in range(2)]
+    for p in procs:
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+    st = optuna.load_study(study_name="pg-pair", storage=make_storage(postgres_url))
+    numbers = [t.number for t in st.trials]
+    assert len(numbers) == 6 and len(set(numbers)) == 6
+    assert all(t.state == optuna.trial.TrialState.COMPLETE for t in st.trials)
+    trials, episodes = _rows("pg-pair")
+    assert sorted(trials["trial"]) == sorted(numbers)  # each trial's row exactly once
+    assert trials["worker"].nunique() == 2  # both workers did some
+    assert episodes.groupby("trial").size().eq(3).all() and set(episodes["trial"]) == set(numbers)
+
+
+@pytest.mark.parametrize("backend", ["postgres", "sqlite"])
+def test_a_killed_worker_trial_is_failed_and_retried(backend, request, tmp_path, env) -> None:
+    url = request.getfixturevalue("postgres_url") if backend == "postgres" else None
+    name = f"kill-{backend}"
+    studies.create(name, _spec(tmp_path, horizon=6.0, episodes=12), storage=url)
+    url = url or studies.default_storage(name)
+    victim = _worker(name, url, 5, env, heartbeat=1)
+    storage = make_storage(url, heartbeat_s=1)
+    deadline = time.time() + 300
+    running = None
+    while time.time() < deadline and running is None:
+        st = optuna.load_study(study_name=name, storage=storage)
+        running = next((t for t in st.trials if t.state == optuna.trial.TrialState.RUNNING), None)
+        time.sleep(0.3)
+    assert running is not None, "the worker never started a trial"
+    victim.send_signal(signal.SIGKILL)  # a lost machine: no chance to clean up
+    victim.wait(timeout=30)
+    time.sleep(4)  # past the grace period (3 heartbeats)
+    rescuer = _worker(name, url, 2, env, heartbeat=1)
+    out, err = rescuer.communicate(timeout=600)
+    assert rescuer.returncode == 0, err
+    st = optuna.load_study(study_name=name, storage=storage)
+    killed = st.trials[running.number]
+    assert killed.state == optuna.trial.TrialState.FAIL
+    retries = [t for t in st.trials if t.system_attrs.get("failed_trial") == running.number]
+    assert len(retries) == 1 and retries[0].state == optuna.trial.TrialState.COMPLETE
+    assert retries[0].params == killed.params
+    assert not any(t.state == optuna.trial.TrialState.RUNNING for t in st.trials)
+    trials, episodes = _rows(name)
+    complete = {t.number for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE}
+    assert running.number not in set(trials["trial"])  # the killed trial wrote nothing
+    assert sorted(trials["trial"]) == sorted(set(trials["trial"]))  # nothing written twice
+    assert complete <= set(trials["trial"]) and set(episodes["trial"]) == complete
+
+
+def test_unreachable_postgres_names_the_url_without_its_password(tmp_path, env) -> None:
+    url = "postgresql+psycopg://roach:hunter2@127.0.0.1:1/roach"
+    res = subprocess.run([sys.executable, "-m", "roach_design.cli", "study", "create", "x", "--spec",
+                          str(_spec(tmp_path)), "--storage", url], capture_output=True, text=True, env=env)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "hunter2" not in res.stderr and "roach:***@127.0.0.1:1/roach" in res.stderr
