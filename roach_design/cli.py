@@ -432,5 +432,23 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
                f" {res['total_s']:.1f} s a trial, {res['trials_per_hour']:.0f} trials/hour (target <= 90 s)")
 
 
+@bench.command("scale")
+@click.option("--spec", "spec_path", default="studies/quickstart.toml", show_default=True)
+@click.option("--trials", default=4, show_default=True, help="trials per configuration")
+@click.option("--json", "as_json", is_flag=True)
+def bench_scale_cmd(spec_path: str, trials: int, as_json: bool) -> None:
+    """Trials per hour with 1 and 2 workers on this machine, and their ratio."""
+    import json
+
+    from roach_design.bench import bench_scale
+
+    res = bench_scale(spec_path, trials)
+    if as_json:
+        click.echo(json.dumps(res))
+        return
+    click.echo(f"1 worker  {res['trials_per_hour_1']:7.0f} trials/hour")
+    click.echo(f"2 workers {res['trials_per_hour_2']:7.0f} trials/hour  (ratio {res['ratio']:.2f})")
+
+
 if __name__ == "__main__":
     main()
