@@ -190,9 +190,11 @@ def _time_left(rows: list[dict[str, Any]], stages: list[Stage], index: int, it: 
 
 def _save(algo: TRPO, out: Path, stages: list[Stage], index: int, it: int, done: bool, t_start: float,
           extra: dict[str, Any] | None = None) -> None:
-    checkpoint.save(algo, out, {"stage_index": index, "stage": stages[index].name, "stage_iteration": it,
-                                "stage_done": done, "wall_s": time.perf_counter() - t_start,
-                                "stage_names": [s.name for s in stages], **(extra or {})})
+    meta = {"stage_index": index, "stage": stages[index].name, "stage_iteration": it, "stage_done": done,
+            "wall_s": time.perf_counter() - t_start, "stage_names": [s.name for s in stages], **(extra or {})}
+    checkpoint.save(algo, out, meta)
+    if done:  # keep every stage's final policy: small files, and they show what each stage did
+        checkpoint.save(algo, out / "stages" / f"{index:02d}-{stages[index].name}", meta)
 
 
 def fine_tune(policy_dir: str | Path, design: Design, iterations: int, seed: int,

@@ -285,7 +285,9 @@ class ClimbEnv:
             "survival": w.survival,
             "forward": w.forward * (vel[0, 0] + vel[1, 0]),
             "lateral_velocity": -w.lateral_velocity * (abs(vel[0, 1]) + abs(vel[1, 1])),
-            "align": w.align * float(self._aligned_now()),
+            # once every connection has let go at the edge, alignment has done its job:
+            # the term stays earned, so reaching the top is not a loss of r_align
+            "align": w.align * float(self._aligned_now() or self._released),
             "lateral_offset": -w.lateral_offset * abs(y2 - y1),
             "yaw": -w.yaw * abs(yaw1),
             "height": w.height * (d.site_xpos[f.front_end][2] + d.site_xpos[f.rear_end][2]),
