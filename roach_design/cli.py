@@ -157,6 +157,28 @@ def evaluate_map_cmd(policy_dir, controller, design_path, episodes, seed, worker
         click.echo(f"  ({p['x2']:+.2f}, {p['y2']:+.2f})  {p['success_rate']:.2f}")
 
 
+@main.command("render")
+@click.option("--policy", "policy_dir", type=click.Path(), help="checkpoint folder of a trained policy")
+@click.option("--controller", type=str, help="a built-in controller: scripted")
+@click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML")
+@click.option("--scenario", default="II", show_default=True, help="full, I, II or III")
+@click.option("--obstacle", default=None, help="step:0.05 or slope:30 or flat")
+@click.option("--horizon", type=float, default=None, help="seconds")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--width", default=640, show_default=True)
+@click.option("--height", default=360, show_default=True)
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="FILE.mp4, .gif or .png")
+def render_cmd(policy_dir, controller, design_path, scenario, obstacle, horizon, seed, width, height, out_path):
+    """Render one episode offscreen (EGL or OSMesa), the camera following the pair."""
+    from roach_design.evaluation import apply_obstacle, env_config_for
+    from roach_design.render import render_episode
+
+    design = apply_obstacle(_load_design(design_path), obstacle)
+    res = render_episode(design, _actor(policy_dir, controller, design), env_config_for(scenario, horizon), seed,
+                         out_path, width, height)
+    click.echo(f"{res['path']}: {res['frames']} frames, outcome {res['outcome']}")
+
+
 @main.group()
 def train() -> None:
     """Train the base curriculum policy or fine-tune it on a design."""
@@ -357,6 +379,18 @@ def study_dashboard(name, port, storage) -> None:
 
     click.echo(f"optuna-dashboard for {name} on http://127.0.0.1:{port}/ (Ctrl-C to stop)")
     dashboard(name, port, storage)
+
+
+@study.command("report")
+@click.argument("name")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--storage", default=None)
+def study_report(name, out_dir, storage) -> None:
+    """History, importances, slices, Pareto front (PNG + HTML), success per parameter, best render."""
+    from search.report import report
+
+    files = report(name, out_dir, storage)
+    click.echo(f"report: {files['index']} ({len(files)} files)")
 
 
 @study.command("export-best")

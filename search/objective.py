@@ -105,8 +105,10 @@ class Objective:
                                ("timings_s", {**timings, "total_s": row["total_s"]}),
                                ("unstable_fraction", unstable), ("design_hash", design.digest())):
                 trial.set_user_attr(key, value)
-            for f in (paths["scene"], paths["build_sheet"], paths["design"], policy_dir / "weights.npz",
-                      policy_dir / "checkpoint.json"):
+            files = [paths["scene"], paths["build_sheet"], paths["design"], policy_dir / "weights.npz",
+                     policy_dir / "checkpoint.json", *self._pictures(trial, design, actor, s["success_rate"],
+                                                                   trial_dir)]
+            for f in files:
                 upload_artifact(artifact_store=self.artifacts, file_path=str(f), study_or_trial=trial)
             self.store.write_trial(row, episodes_table(result))
             return (s["success_rate"], secondary) if secondary is not None else s["success_rate"]
@@ -119,3 +121,24 @@ class Objective:
             row.update(state="FAIL", fail_reason=str(exc), **timings, total_s=time.perf_counter() - t0)
             self.store.write_trial(row)
             raise
+
+    def _pictures(self, trial: optuna.Trial, design: Any, actor: Any, value: float, trial_dir: Path) -> list[Path]:
+        """A still of every design and, for a new best, a short video; never fails a trial."""
+        from roach_design.evaluation import env_config_for
+        from roach_design.render import render_design_png, render_episode
+
+        out: list[Path] = []
+        try:
+            out.append(render_design_png(design, trial_dir / "design.png"))
+            try:
+                best = trial.study.best_value if len(self.spec.directions) == 1 else None
+            except ValueError:  # no completed trial yet
+                best = float("-inf")
+            if best is not None and value > best:  # a new best (the first completed trial included)
+                video = trial_dir / "climb.mp4"
+                render_episode(design, actor, env_config_for(self.spec.scenario, self.spec.horizon_s),
+                               self.spec.seed, video, 480, 272, max_frames=120)
+                out.append(video)
+        except Exception as exc:  # no OpenGL on this machine: the trial stands without pictures
+            trial.set_user_attr("render_error", f"{type(exc).__name__}: {exc}")
+        return out

@@ -1,0 +1,113 @@
+"""``study report``: Optuna's plots (PNG and interactive HTML), success against every
+parameter with its interval, and the best design's pictures, on one Markdown page."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import optuna  # noqa: E402
+
+from search import study as studies  # noqa: E402
+from search.store import ResultStore  # noqa: E402
+
+
+def _save_mpl(ax_or_fig: Any, path: Path) -> Path:
+    fig = ax_or_fig.figure if hasattr(ax_or_fig, "figure") and not isinstance(ax_or_fig, plt.Figure) else ax_or_fig
+    if not isinstance(fig, plt.Figure):  # optuna may return an array of axes
+        fig = ax_or_fig.flat[0].figure
+    fig.set_size_inches(8, 4.5)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[str, Path]:
+    import optuna.visualization as vis
+    import optuna.visualization.matplotlib as vm
+
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    study, spec = studies.load(name, storage)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: dict[str, Path] = {}
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    target = (lambda t: t.values[0]) if len(spec.directions) > 1 else None
+    target_name = "success rate"
+    plots = {"history": (vm.plot_optimization_history, vis.plot_optimization_history),
+             "slice": (vm.plot_slice, vis.plot_slice)}
+    if len(complete) >= 2:
+        plots["importances"] = (vm.plot_param_importances, vis.plot_param_importances)
+    if len(spec.directions) > 1:
+        plots["pareto"] = (vm.plot_pareto_front, vis.plot_pareto_front)
+    notes = []
+    for key, (mpl_fn, html_fn) in plots.items():
+        kw = {} if key == "pareto" else {"target": target, "target_name": target_name}
+        try:
+            files[f"{key}_png"] = _save_mpl(mpl_fn(study, **kw), out / f"{key}.png")
+            html_fn(study, **kw).write_html(str(out / f"{key}.html"), include_plotlyjs="cdn")
+            files[f"{key}_html"] = out / f"{key}.html"
+        except (ValueError, RuntimeError) as exc:
+            notes.append(f"- {key}: not drawn ({exc})")
+    if len(spec.directions) == 1:
+        notes.append("- Pareto front: single-objective study (add objectives.secondary for one)")
+    files["success_vs_params_png"] = _success_vs_params(name, spec, out / "success_vs_params.png")
+    best_lines = []
+    if complete:
+        best = study.best_trial if len(spec.directions) == 1 else max(study.best_trials, key=lambda t: t.values[0])
+        trial_dir = studies.run_dir(name) / "trials" / f"{best.number:06d}"
+        for pic in ("design.png", "climb.mp4"):
+            if (trial_dir / pic).exists():
+                shutil.copy(trial_dir / pic, out / f"best_{pic}")
+                files[f"best_{pic}"] = out / f"best_{pic}"
+        lo, hi = best.user_attrs.get("success_ci95", [float("nan")] * 2)
+        best_lines = [f"Best trial #{best.number}: success {best.values[0]:.1%} (95% CI {lo:.1%} to {hi:.1%}).", ""]
+        best_lines += [f"- `{k}` = {v:.4g}" if isinstance(v, float) else f"- `{k}` = {v}"
+                       for k, v in best.params.items()]
+    md = [f"# Study {name}", "", f"{len(study.trials)} trials: " + ", ".join(
+        f"{s.name.lower()} {sum(t.state == s for t in study.trials)}" for s in optuna.trial.TrialState
+        if any(t.state == s for t in study.trials)), "", *best_lines, ""]
+    for key in ("best_design.png", "history_png", "importances_png", "slice_png", "pareto_png",
+                "success_vs_params_png"):
+        if key in files:
+            md.append(f"![{key}]({files[key].name})")
+            html = files.get(key.replace("_png", "_html"))
+            if html:
+                md.append(f"[interactive]({html.name})")
+            md.append("")
+    if "best_climb.mp4" in files:
+        md += ["[the best design climbing](best_climb.mp4)", ""]
+    md += notes
+    (out / "index.md").write_text("\n".join(md) + "\n")
+    files["index"] = out / "index.md"
+    return files
+
+
+def _success_vs_params(name: str, spec: Any, path: Path) -> Path:
+    table = ResultStore(studies.run_dir(name) / "results").read_trials().to_pandas()
+    done = table[table["state"] == "COMPLETE"]
+    params = [p.path for p in spec.space if not p.fixed]
+    cols = min(3, max(1, len(params)))
+    rows = -(-len(params) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False)
+    for ax, p in zip(axes.flat, params, strict=False):
+        if len(done):
+            y = done["success_rate"]
+            ax.errorbar(done[p].astype(float), y, yerr=[y - done["ci_low"], done["ci_high"] - y], fmt="o", ms=4,
+                        capsize=2, alpha=0.8)
+        ax.set_xlabel(p, fontsize=8)
+        ax.set_ylabel("success rate", fontsize=8)
+        ax.set_ylim(-0.05, 1.05)
+    for ax in list(axes.flat)[len(params):]:
+        ax.axis("off")
+    fig.suptitle("success rate (95% Wilson interval) against each parameter", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
