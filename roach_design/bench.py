@@ -60,26 +60,14 @@ def bench_trpo(workers: int = 2, seed: int = 0) -> dict[str, Any]:
 
 def bench_trial(spec_path: str) -> dict[str, Any]:
     """One real trial of a spec in a throw-away study: where a trial's time goes."""
-    import os
-    import tempfile
-
     import optuna
 
     from search import study as studies
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    with tempfile.TemporaryDirectory() as tmp:
-        old = os.environ.get(studies.RUNS_ENV)
-        os.environ[studies.RUNS_ENV] = tmp
-        try:
-            studies.create("bench", spec_path)
-            st = studies.run("bench", 1)
-        finally:
-            if old is None:
-                os.environ.pop(studies.RUNS_ENV, None)
-            else:
-                os.environ[studies.RUNS_ENV] = old
-        t = st.trials[0]
+    with studies.temporary_runs():
+        studies.create("bench", spec_path)
+        t = studies.run("bench", 1).trials[0]
         times = t.user_attrs.get("timings_s", {})
     total = times.get("total_s", float("nan"))
     return {**times, "state": t.state.name, "trials_per_hour": 3600.0 / total, "value": t.values}
@@ -87,33 +75,21 @@ def bench_trial(spec_path: str) -> dict[str, Any]:
 
 def bench_scale(spec_path: str, trials: int = 4) -> dict[str, Any]:
     """Trials per hour with one trial process (sampling on both cores) and with two."""
-    import os
-    import tempfile
-    import time
-
     import optuna
 
     from search import study as studies
 
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     out: dict[str, Any] = {"trials": trials}
-    with tempfile.TemporaryDirectory() as tmp:
-        old = os.environ.get(studies.RUNS_ENV)
-        os.environ[studies.RUNS_ENV] = tmp
-        try:
-            for workers in (1, 2):
-                name = f"scale{workers}"
-                studies.create(name, spec_path)
-                t0 = time.perf_counter()
-                st = studies.run(name, trials, workers=workers)
-                wall = time.perf_counter() - t0
-                done = sum(t.state.is_finished() for t in st.trials)
-                out[f"trials_per_hour_{workers}"] = 3600.0 * done / wall
-                out[f"wall_s_{workers}"] = wall
-        finally:
-            if old is None:
-                os.environ.pop(studies.RUNS_ENV, None)
-            else:
-                os.environ[studies.RUNS_ENV] = old
+    with studies.temporary_runs():
+        for workers in (1, 2):
+            name = f"scale{workers}"
+            studies.create(name, spec_path)
+            t0 = time.perf_counter()
+            st = studies.run(name, trials, workers=workers)
+            wall = time.perf_counter() - t0
+            done = sum(t.state.is_finished() for t in st.trials)
+            out[f"trials_per_hour_{workers}"] = 3600.0 * done / wall
+            out[f"wall_s_{workers}"] = wall
     out["ratio"] = out["trials_per_hour_2"] / out["trials_per_hour_1"]
     return out

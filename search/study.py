@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
 import re
 import shutil
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +22,21 @@ from search.storage import make_storage, redact
 
 RUNS_ENV = "ROACH_DESIGN_RUNS"
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+@contextlib.contextmanager
+def temporary_runs() -> Iterator[Path]:
+    """Point the run folder at a throw-away directory (benchmarks), then restore it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        old = os.environ.get(RUNS_ENV)
+        os.environ[RUNS_ENV] = tmp
+        try:
+            yield Path(tmp)
+        finally:
+            if old is None:
+                os.environ.pop(RUNS_ENV, None)
+            else:
+                os.environ[RUNS_ENV] = old
 
 
 def runs_root() -> Path:
