@@ -45,6 +45,8 @@ def save(algo: TRPO, directory: str | Path, meta: dict[str, Any] | None = None) 
     np.savez(tmp, **arrays)
     info = {"format": FORMAT, "obs_dim": algo.policy.obs_dim, "act_dim": algo.policy.act_dim,
             "iteration": algo.iteration, "trpo": algo.config.to_dict(), **(meta or {})}
+    info.update({"format": FORMAT, "obs_dim": algo.policy.obs_dim, "act_dim": algo.policy.act_dim,
+                 "trpo": algo.config.to_dict()})
     tmp_meta = d / (META + ".tmp")
     tmp_meta.write_text(json.dumps(info, indent=2) + "\n")
     os.replace(tmp, d / WEIGHTS)

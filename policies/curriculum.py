@@ -33,6 +33,7 @@ class Stage:
     imitation_episodes: int = 100
     imitation_epochs: int = 50
     imitation_noise: float = 0.3
+    imitation_obstacles: tuple[str, ...] = ()  # e.g. ("step:0.05", "slope:20"); empty: the stage's own
     height_weight: float = 1.0  # weight of R4's z terms (metres); see curriculum.toml
     yaw_weight: float = 0.1  # p of R3
 
@@ -73,6 +74,8 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
             raise DesignError(f"stage[{i}].{unknown[0]}", raw[unknown[0]], f"one of {', '.join(sorted(known))}")
         if "name" not in raw:
             raise DesignError(f"stage[{i}].name", None, "a name for every stage")
+        if "imitation_obstacles" in raw:
+            raw = {**raw, "imitation_obstacles": tuple(raw["imitation_obstacles"])}
         stage = Stage(**raw)
         if stage.kind not in ("trpo", "imitate"):
             raise DesignError(f"stage[{i}].kind", stage.kind, "trpo or imitate")

@@ -49,11 +49,16 @@ def success_estimate(paths: list[Any]) -> float:
 
 def imitate(algo: TRPO, stage: Stage, design: Design, sampler: Sampler, seed: int) -> dict[str, float]:
     """Behaviour cloning of the scripted climber, with noise injected while it drives."""
+    from roach_design.evaluation import apply_obstacle
     from roach_design.scripted import ScriptedClimber
 
     teacher = NoisyTeacher(ScriptedClimber(), stage.imitation_noise)
     seeds = [path_seed(seed, 10_000 + i) for i in range(stage.imitation_episodes)]
-    paths = sampler.episodes(teacher, seeds, design=design, config=stage.env_config(), keep_arrays=True)
+    obstacles = stage.imitation_obstacles or (None,)
+    paths = []
+    for k, obstacle in enumerate(obstacles):  # the demonstrations are shared out over the obstacles
+        paths += sampler.episodes(teacher, seeds[k::len(obstacles)], design=apply_obstacle(design, obstacle),
+                                  config=stage.env_config(), keep_arrays=True)
     obs = np.concatenate([p.obs[:-1] for p in paths])
     clean = ScriptedClimber()
     labels = np.stack([clean.act(o) for o in obs]).astype(np.float32)
@@ -92,7 +97,7 @@ class NoisyTeacher:
 
 def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config: TRPOConfig | None = None,
                workers: int = 2, base_design: Design | None = None,
-               progress: Callable[[dict[str, Any]], None] | None = None) -> Path:
+               progress: Callable[[dict[str, Any]], None] | None = None, select: bool = False) -> Path:
     """Train the curriculum into ``out_dir``, resuming from its checkpoint if one is there."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -142,7 +147,39 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
             _save(algo, out, stages, stage_index, stage_iter, True, t_start)
     if rows:
         learning_curve(out)
+    if select:
+        select_stage(out, stages, base, workers=workers)
     return out
+
+
+def select_stage(out_dir: str | Path, stages: list[Stage] | None = None, base_design: Design | None = None,
+                 episodes: int = 40, seed: int = 777, workers: int = 2) -> dict[str, Any]:
+    """Model selection: every stage's final policy on the last stage's task, 30 s episodes.
+
+    The seeds (``seed``) are not the evaluation seeds (0 by default), so the choice is
+    made on validation episodes. The checkpoint in ``out_dir`` becomes the selected
+    stage's policy; ``stages/validation.json`` records every stage's score.
+    """
+    from roach_design.evaluation import evaluate
+
+    out = Path(out_dir)
+    names = sorted(p.name for p in (out / "stages").iterdir() if (p / checkpoint.META).exists())
+    stages = stages or load_curriculum()
+    final = stages[-1]
+    design = final.design(base_design or Design())
+    scores = {}
+    with Sampler(design, final.env_config(), n_workers=workers) as sampler:
+        for name in names:
+            actor = checkpoint.load_actor(out / "stages" / name)
+            res = evaluate(actor, design, "full", episodes, seed, 30.0, sampler=sampler)
+            scores[name] = {"success_rate": res.summary["success_rate"], "ci95": res.summary["success_ci95"]}
+    best = max(names, key=lambda n: (scores[n]["success_rate"], names.index(n)))
+    algo, meta = checkpoint.load(out / "stages" / best)
+    final_meta = checkpoint.read_meta(out)
+    checkpoint.save(algo, out, {**final_meta, "selected_stage": best, "validation": scores,
+                                "iteration": final_meta["iteration"]})
+    (out / "stages" / "validation.json").write_text(json.dumps({"selected": best, "scores": scores}, indent=2) + "\n")
+    return {"selected": best, "scores": scores}
 
 
 def learning_curve(out_dir: str | Path) -> Path:

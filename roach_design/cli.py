@@ -191,7 +191,9 @@ def train() -> None:
 @click.option("--workers", default=2, show_default=True)
 @click.option("--batch", "batch_actions", default=5000, show_default=True, help="actions per TRPO batch")
 @click.option("--init-log-std", default=-1.0, show_default=True)
-def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std) -> None:
+@click.option("--select/--no-select", default=True, show_default=True,
+              help="end by keeping the stage whose policy climbs best on validation episodes")
+def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, select) -> None:
     """Run (or resume) the curriculum; per-iteration log in OUT/log.parquet."""
     from rich.console import Console
 
@@ -210,8 +212,23 @@ def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_s
                       f"{row['sample_s'] + row['update_s']:4.1f} s/it  left <= {row['time_left_s'] / 60:5.1f} min")
 
     cfg = TRPOConfig(seed=seed, batch_actions=batch_actions, init_log_std=init_log_std)
-    train_base(out_dir, curriculum, cfg, workers=workers, progress=show)
+    train_base(out_dir, curriculum, cfg, workers=workers, progress=show, select=select)
     click.echo(f"checkpoint: {out_dir}")
+
+
+@train.command("select")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="a train base folder")
+@click.option("--curriculum", type=click.Path(dir_okay=False), default=None)
+@click.option("--episodes", default=40, show_default=True)
+@click.option("--workers", default=2, show_default=True)
+def train_select_cmd(out_dir, curriculum, episodes, workers) -> None:
+    """Keep the stage whose policy climbs best on validation episodes (run by train base)."""
+    from policies.curriculum import load_curriculum
+    from policies.train import select_stage
+
+    res = select_stage(out_dir, load_curriculum(curriculum), episodes=episodes, workers=workers)
+    for name, score in res["scores"].items():
+        click.echo(f"{name:<32} {score['success_rate']:6.1%}" + ("  <- selected" if name == res["selected"] else ""))
 
 
 @train.command("finetune")
