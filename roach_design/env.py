@@ -359,6 +359,12 @@ class ClimbEnv:
             ix.place(d, BACK, -0.3 + rng.uniform(-n, n), rng.uniform(-n, n), z0, yaw=rng.uniform(-0.05, 0.05))
         elif start == "I":
             x2, y2 = c.back_start_xy_m
+            a = self.design.arena
+            room = a.channel_width_m / 2 - self.design.robot.body_width_m / 2 - c.start_noise_m
+            if a.walls and abs(y2) > room:
+                from roach_design.design import DesignError
+
+                raise DesignError("--start-y", y2, f"inside the {a.channel_width_m:g} m channel: |y| <= {room:.3f}")
             r, beta = rng.uniform(0.0, c.start_noise_m), rng.uniform(0.0, 2 * math.pi)
             yaw = (math.atan2(y2, x2) % (2 * math.pi)) - math.pi + rng.uniform(-1, 1) * c.start_yaw_noise_rad
             ix.place(d, FRONT, 0.0, 0.0, z0)

@@ -244,7 +244,7 @@ def primitive_i_map(actor: Actor, design: Design, episodes: int, seed: int, out_
     """Figure 4.2: P(magnets engage within 10 s) for back-robot starts around the front robot."""
     from roach_design import plots
 
-    positions = positions or [(x, y) for x in (-0.15, -0.2, -0.3, -0.4) for y in (-0.1, 0.0, 0.1)]
+    positions = positions or [(x, y) for x in (-0.15, -0.2, -0.3, -0.4) for y in (-0.05, 0.0, 0.05)]
     points = []
     with Sampler(design, env_config_for("I"), n_workers=workers) as sampler:
         for x2, y2 in positions:

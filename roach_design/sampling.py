@@ -17,7 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from roach_design.design import Design
+from roach_design.design import Design, DesignError
 from roach_design.env import ClimbEnv, EnvConfig
 
 
@@ -130,6 +130,8 @@ def _worker(conn, design: Design, config: EnvConfig) -> None:
             return
         try:
             conn.send(("ok", handler(msg)))
+        except DesignError as exc:  # bad input: the parent re-raises it as it is
+            conn.send(("design_error", (exc.path, exc.value, exc.allowed)))
         except Exception as exc:  # report, never hang the parent
             import traceback
 
@@ -188,12 +190,13 @@ class Sampler:
             return [self._local(msg) for msg in messages]
         for conn, msg in zip(self._conns, messages, strict=False):
             conn.send(msg)
-        results = []
-        for conn, _ in zip(self._conns, messages, strict=False):
-            status, payload = conn.recv()
+        replies = [conn.recv() for conn, _ in zip(self._conns, messages, strict=False)]  # drain every pipe
+        for status, payload in replies:
+            if status == "design_error":
+                raise DesignError(*payload)
             if status != "ok":
                 raise RuntimeError(f"sampling worker failed: {payload}")
-            results.append(payload)
+        results = [payload for _, payload in replies]
         return results
 
     def collect(self, actor: Actor, n_actions: int, seed: int, iteration: int = 0) -> list[Path]:
