@@ -45,7 +45,7 @@ class Arena:
         root.visual.map.znear = 0.005
         root.asset.add("texture", name="grid", type="2d", builtin="checker", rgb1=[0.55, 0.6, 0.65],
                        rgb2=[0.45, 0.5, 0.55], width=256, height=256)
-        root.asset.add("material", name="grid", texture="grid", texrepeat=[20, 20], reflectance=0.1)
+        root.asset.add("material", name="grid", texture="grid", texrepeat=[20, 20], reflectance=0.0)
         root.asset.add("material", name="glass", rgba=[0.6, 0.8, 0.95, 0.25])
         root.asset.add("material", name="obstacle", rgba=[0.55, 0.4, 0.3, 1])
         common = dict(contype=ENV_BIT, conaffinity=SHELL_BIT | LEG_BIT, priority=ARENA_PRIORITY, condim=3,

@@ -117,7 +117,7 @@ class Scene:
         # Tether: a rope that can only pull. The tendon limit makes it taut at its
         # length; the winch is a tendon actuator whose force is never positive.
         self.tether = root.tendon.add(
-            "spatial", name="tether", limited=True, range=[0.0, t.length_m], width=0.001,
+            "spatial", name="tether", limited=True, range=[0.0, t.length_m], width=0.0015,
             rgba=[0.05, 0.05, 0.05, 1], solreflimit=[0.01, 1.0],
         )
         self.tether.add("site", site=self.robots[FRONT].tether_anchor)

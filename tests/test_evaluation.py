@@ -37,8 +37,8 @@ def test_table_has_every_obstacle_and_the_papers_numbers(tmp_path) -> None:
 
 def test_primitive_i_map_and_pictures(tmp_path) -> None:
     points = primitive_i_map(ScriptedClimber(), Design(), episodes=2, seed=0, out_dir=tmp_path, workers=0,
-                             positions=[(-0.15, 0.0), (-0.3, 0.1)])
-    assert [(p["x2"], p["y2"]) for p in points] == [(-0.15, 0.0), (-0.3, 0.1)]
+                             positions=[(-0.15, 0.0), (-0.3, 0.05)])
+    assert [(p["x2"], p["y2"]) for p in points] == [(-0.15, 0.0), (-0.3, 0.05)]
     assert all(0 <= p["success_rate"] <= 1 for p in points)
     assert _png_ok(tmp_path / "primitive_I_map.png")
     result = evaluate(ScriptedClimber(), Design(), "III", episodes=3, seed=2, workers=0)
@@ -87,3 +87,10 @@ def test_a_checkpoint_evaluates_the_same_in_one_process_and_on_two_workers(tmp_p
 def test_each_scenario_runs(scenario) -> None:
     result = evaluate(ScriptedClimber(), Design(), scenario, episodes=1, seed=0, horizon_s=1.0, workers=0)
     assert result.summary["episodes"] == 1 and 1 <= result.paths[0].length <= 10
+
+
+def test_primitive_i_start_inside_a_wall_is_refused() -> None:
+    from roach_design.design import DesignError
+
+    with pytest.raises(DesignError, match="--start-y"):
+        evaluate(ScriptedClimber(), Design(), "I", episodes=1, seed=0, start_xy=(-0.3, 0.1), workers=0)
