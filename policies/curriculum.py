@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from roach_design.design import Design, DesignError
+from roach_design.design import Design, DesignError, read_toml
 from roach_design.env import EnvConfig, RewardWeights
 
 DEFAULT_CURRICULUM = Path(__file__).with_name("curriculum.toml")
@@ -60,12 +59,7 @@ class Stage:
 
 def load_curriculum(path: str | Path | None = None) -> list[Stage]:
     p = Path(path) if path else DEFAULT_CURRICULUM
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise DesignError("--curriculum", str(p), "an existing TOML file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise DesignError("--curriculum", str(p), f"valid TOML ({exc})") from None
+    data = read_toml(p, "--curriculum")
     known = {f.name for f in dataclasses.fields(Stage)}
     stages = []
     for i, raw in enumerate(data.get("stage", [])):

@@ -166,19 +166,23 @@ class Design:
 
     @classmethod
     def load(cls, path: str | Path) -> Design:
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text())
-        except FileNotFoundError:
-            raise DesignError("--design", str(p), "an existing TOML file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise DesignError("--design", str(p), f"valid TOML ({exc})") from None
-        return cls.from_dict(data)
+        return cls.from_dict(read_toml(path, "--design"))
 
     def digest(self) -> str:
         """Short stable hash of every value, for Parquet rows and artifact names."""
         blob = json.dumps(self.to_dict(), sort_keys=True, default=float).encode()
         return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def read_toml(path: str | Path, option: str) -> dict[str, Any]:
+    """A TOML file's tables; a missing or malformed file is a DesignError naming ``option``."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise DesignError(option, str(p), "an existing TOML file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise DesignError(option, str(p), f"valid TOML ({exc})") from None
 
 
 def _flatten(data: dict[str, Any]) -> dict[str, Any]:
