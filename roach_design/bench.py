@@ -93,3 +93,35 @@ def bench_scale(spec_path: str, trials: int = 4) -> dict[str, Any]:
             out[f"wall_s_{workers}"] = wall
     out["ratio"] = out["trials_per_hour_2"] / out["trials_per_hour_1"]
     return out
+
+
+def bench_pruning(spec_path: str, trials: int = 8, good: float = 0.5) -> dict[str, Any]:
+    """The same study with the spec's pruner and with none: trials and good designs per hour."""
+    import re
+    import tempfile
+    import time
+    from pathlib import Path
+
+    import optuna
+
+    from search import study as studies
+
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    text = Path(spec_path).read_text()
+    out: dict[str, Any] = {"trials": trials, "good_threshold": good}
+    with studies.temporary_runs(), tempfile.TemporaryDirectory() as tmp:
+        for label, kind in (("on", None), ("off", "none")):
+            spec = Path(tmp) / f"{label}.toml"
+            spec.write_text(text if kind is None else re.sub(r'(\[pruner\][^\[]*?kind\s*=\s*)"[^"]*"',
+                                                             rf'\g<1>"{kind}"', text, flags=re.S))
+            studies.create(f"prune-{label}", spec)
+            t0 = time.perf_counter()
+            st = studies.run(f"prune-{label}", trials)
+            hours = (time.perf_counter() - t0) / 3600.0
+            done = [t for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE]
+            n_good = sum(t.values[0] >= good for t in done)
+            out[label] = {"trials_per_hour": trials / hours, "complete": len(done),
+                          "pruned": sum(t.state == optuna.trial.TrialState.PRUNED for t in st.trials),
+                          "good_designs": n_good, "good_designs_per_hour": n_good / hours}
+    out["trials_per_hour_ratio"] = out["on"]["trials_per_hour"] / out["off"]["trials_per_hour"]
+    return out

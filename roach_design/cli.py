@@ -501,5 +501,18 @@ def bench_scale_cmd(spec_path: str, trials: int, as_json: bool) -> None:
     click.echo(f"2 workers {res['trials_per_hour_2']:7.0f} trials/hour  (ratio {res['ratio']:.2f})")
 
 
+@bench.command("pruning")
+@click.option("--spec", "spec_path", default="studies/quickstart.toml", show_default=True)
+@click.option("--trials", default=8, show_default=True)
+@click.option("--good", default=0.5, show_default=True, help="success rate that makes a design good")
+def bench_pruning_cmd(spec_path: str, trials: int, good: float) -> None:
+    """Pruning on vs off: trials per hour and good designs per hour, same spec and seed."""
+    import json
+
+    from roach_design.bench import bench_pruning
+
+    click.echo(json.dumps(bench_pruning(spec_path, trials, good), indent=1))
+
+
 if __name__ == "__main__":
     main()
