@@ -156,8 +156,3 @@ class VelociRoACH:
                 ctrllimited=True, ctrlrange=[-robot.motor_speed_max_rad_s, robot.motor_speed_max_rad_s],
                 forcelimited=True, forcerange=[-robot.motor_torque_max_nm, robot.motor_torque_max_nm],
             )
-
-    @property
-    def standing_height_m(self) -> float:
-        """Height of the hip axis above flat ground with tripod A's legs straight down."""
-        return self.design.leg_length_m

@@ -28,7 +28,6 @@ class RobotIndex:
     front_end: int
     rear_end: int
     leg_geoms: np.ndarray
-    shell_geom: int
 
 
 class SceneIndex:
@@ -47,7 +46,7 @@ class SceneIndex:
                 crank_qpos=tuple(int(model.jnt_qposadr[model.joint(NAMES.hip(r, s, "front")).id]) for s in SIDES),
                 front_end=model.site(NAMES.site(r, "front_end")).id,
                 rear_end=model.site(NAMES.site(r, "rear_end")).id,
-                leg_geoms=np.array(legs), shell_geom=model.geom(f"{r}/shell").id,
+                leg_geoms=np.array(legs),
             )
         self.magnets = tuple(model.actuator(NAMES.magnet_actuator(s)).id for s in MAGNET_SIDES)
         self.magnet_geoms = tuple(

@@ -151,7 +151,6 @@ class TRPO:
         self.value_opt = torch.optim.Adam(self.value.parameters(), lr=self.config.value_lr)
         self.norm = RunningNorm(obs_dim)
         self.iteration = 0
-        self._gen = torch.Generator().manual_seed(self.config.seed + 1)
 
     def actor(self, deterministic: bool = False) -> PolicySnapshot:
         return PolicySnapshot.from_policy(self.policy, self.norm, deterministic)

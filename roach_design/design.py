@@ -53,10 +53,6 @@ class RobotDesign:
     motor_speed_max_rad_s: float = _num(10.0, 120.0, "no-load crank speed of one motor", 80.0)
 
     @property
-    def hip_height_m(self) -> float:
-        return self.leg_length_m
-
-    @property
     def leg_stiffness_n_m(self) -> float:
         """k_leg = k_rel * m * g / L0 (Blickhan & Full 1993), per individual leg."""
         return self.k_rel * self.mass_kg * 9.81 / self.leg_length_m

@@ -20,7 +20,7 @@ two magnets (a value above 0 asks for that fraction of the maximum).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
@@ -29,7 +29,7 @@ import numpy as np
 
 from mjcf_builder.runtime import BACK, FRONT, SceneIndex, has_warning, quat_to_euler
 from mjcf_builder.scene import compile_model
-from roach_design.design import Design
+from roach_design.design import MAGNET_RADIUS_M, Design
 
 FRAME_SKIP = 20  # physics steps per action: 20 x 5 ms = 0.1 s, as the paper
 CONTROL_DT_S = 0.1
@@ -377,7 +377,7 @@ class ClimbEnv:
         ix, d, g, rng = self.ix, self.data, self.geometry, self._rng
         edge = g.foot_x if math.isfinite(g.foot_x) else 0.5
         n = self.config.start_noise_m
-        gap = 2 * self._magnet_inset() + 0.001  # shells this far apart: magnets touch
+        gap = MAGNET_RADIUS_M + 0.001  # magnets stand proud of each shell by half a radius
         if start == "II":
             x1 = edge - 0.15 + rng.uniform(-n, n)
             ix.place(d, FRONT, x1, rng.uniform(-n / 2, n / 2), z0, yaw=rng.uniform(-0.05, 0.05))
@@ -403,12 +403,3 @@ class ClimbEnv:
         for k in range(2):
             ix.set_magnet(d, k, 0.0)
         d.time = 0.0
-
-    def _magnet_inset(self) -> float:
-        from roach_design.design import MAGNET_RADIUS_M
-
-        return MAGNET_RADIUS_M / 2  # magnets stand proud of the shell by half a radius
-
-
-def make_env(design: Design, seed: int | None = None, **config: Any) -> ClimbEnv:
-    return ClimbEnv(design, replace(EnvConfig(), **config), seed=seed)
