@@ -55,46 +55,82 @@ def save(algo: TRPO, directory: str | Path, meta: dict[str, Any] | None = None) 
     return d
 
 
-def read_meta(directory: str | Path) -> dict[str, Any]:
+def read_meta(directory: str | Path, option: str = "--policy") -> dict[str, Any]:
+    """The checkpoint's metadata, with its format and sizes checked; a clear error otherwise."""
     d = Path(directory)
     if not (d / META).is_file() or not (d / WEIGHTS).is_file():
-        raise CheckpointError("--policy", str(d), f"a checkpoint folder holding {META} and {WEIGHTS}")
-    meta = json.loads((d / META).read_text())
-    if meta.get("format") != FORMAT:
-        raise CheckpointError("--policy", str(d), f"a checkpoint of format {FORMAT} (found {meta.get('format')!r})")
+        raise CheckpointError(option, str(d), f"a checkpoint folder holding {META} and {WEIGHTS}")
+    try:
+        meta = json.loads((d / META).read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CheckpointError(option, str(d / META), f"a readable JSON file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise CheckpointError(option, str(d), f"a checkpoint of format {FORMAT} (found {found!r})")
+    for key in ("obs_dim", "act_dim", "iteration"):
+        v = meta.get(key)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise CheckpointError(option, str(d / META), f"a non-negative integer '{key}' (found {v!r})")
+    if not isinstance(meta.get("trpo"), dict):
+        raise CheckpointError(option, str(d / META), "a 'trpo' table of the trainer's settings")
     return meta
 
 
-def load(directory: str | Path, config: TRPOConfig | None = None) -> tuple[TRPO, dict[str, Any]]:
-    """Rebuild the trainer (policy, value, Adam state, normaliser) from a checkpoint."""
-    meta = read_meta(directory)
-    cfg = config or TRPOConfig(**meta["trpo"])
+def _arrays(d: Path, option: str) -> dict[str, np.ndarray]:
+    try:
+        with np.load(d / WEIGHTS, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except Exception as exc:  # zero bytes (EOFError), truncated (BadZipFile), garbage, pickled objects
+        raise CheckpointError(option, str(d / WEIGHTS),
+                              f"a complete weights archive ({type(exc).__name__}: {exc or 'empty file'})") from None
+
+
+def load(directory: str | Path, config: TRPOConfig | None = None, option: str = "--policy",
+         dims: tuple[int, int] | None = (OBS_DIM, ACT_DIM)) -> tuple[TRPO, dict[str, Any]]:
+    """Rebuild the trainer (policy, value, Adam state, normaliser) from a checkpoint.
+
+    ``dims`` is the (observations, actions) the caller will feed it: the robots' by default,
+    ``None`` for any (tests on small tasks).
+    """
+    d = Path(directory)
+    meta = read_meta(d, option)
+    if dims is not None and (meta["obs_dim"], meta["act_dim"]) != tuple(dims):
+        raise CheckpointError(option, str(d), f"a policy for {dims[0]} observations and {dims[1]} actions "
+                                              f"(this one has {meta['obs_dim']} and {meta['act_dim']})")
+    try:
+        cfg = config or TRPOConfig(**meta["trpo"])
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(option, str(d / META), f"the trainer settings of this version ({exc})") from None
     algo = TRPO(meta["obs_dim"], meta["act_dim"], cfg)
-    with np.load(Path(directory) / WEIGHTS, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    for prefix, module in (("policy", algo.policy), ("value", algo.value)):
-        module.load_state_dict({k[len(prefix) + 1:]: torch.as_tensor(v) for k, v in arrays.items()
-                                if k.startswith(prefix + ".")})
-    adam = {}
-    for k, v in arrays.items():
-        if k.startswith("adam."):
-            _, i, name = k.split(".", 2)
-            adam.setdefault(int(i), {})[name] = torch.as_tensor(v)
-    if adam:
-        state = algo.value_opt.state_dict()
-        state["state"] = adam
-        algo.value_opt.load_state_dict(state)
-    algo.norm.load_state_dict({"mean": arrays["norm.mean"], "var": arrays["norm.var"], "count": arrays["norm.count"]})
+    arrays = _arrays(d, option)
+    try:
+        for prefix, module in (("policy", algo.policy), ("value", algo.value)):
+            module.load_state_dict({k[len(prefix) + 1:]: torch.as_tensor(v) for k, v in arrays.items()
+                                    if k.startswith(prefix + ".")})
+        adam: dict[int, dict[str, torch.Tensor]] = {}
+        for k, v in arrays.items():
+            if k.startswith("adam."):
+                _, i, name = k.split(".", 2)
+                adam.setdefault(int(i), {})[name] = torch.as_tensor(v)
+        if adam:
+            state = algo.value_opt.state_dict()
+            state["state"] = adam
+            algo.value_opt.load_state_dict(state)
+        algo.norm.load_state_dict({"mean": arrays["norm.mean"], "var": arrays["norm.var"],
+                                   "count": arrays["norm.count"]})
+    except (KeyError, RuntimeError, ValueError) as exc:  # missing arrays, wrong shapes
+        raise CheckpointError(option, str(d / WEIGHTS),
+                              f"weights that match {META} ({type(exc).__name__}: {str(exc)[:200]})") from None
     algo.iteration = int(meta["iteration"])
     return algo, meta
 
 
+def check(directory: str | Path, option: str = "--policy") -> dict[str, Any]:
+    """Load everything once, so that a broken checkpoint is refused before any work starts."""
+    return load(directory, option=option)[1]
+
+
 def load_actor(directory: str | Path, deterministic: bool = True) -> PolicySnapshot:
     """The deterministic policy of a checkpoint, checked against the environment's sizes."""
-    meta = read_meta(directory)
-    if meta["obs_dim"] != OBS_DIM or meta["act_dim"] != ACT_DIM:
-        raise CheckpointError("--policy", str(directory),
-                          f"a policy for {OBS_DIM} observations and {ACT_DIM} actions "
-                          f"(this one has {meta['obs_dim']} and {meta['act_dim']})")
     algo, _ = load(directory)
     return algo.actor(deterministic=deterministic)

@@ -6,9 +6,11 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
+from roach_design.core import checks
 from roach_design.core.design import Design, read_toml
 from roach_design.core.errors import SpecError
-from roach_design.sim.env import EnvConfig, RewardWeights
+from roach_design.core.limits import MAX_EPISODES, MAX_HORIZON_S, MAX_ITERATIONS
+from roach_design.sim.env import CONTROL_DT_S, EnvConfig, RewardWeights
 
 DEFAULT_CURRICULUM = Path(__file__).with_name("curriculum.toml")
 
@@ -58,6 +60,36 @@ class Stage:
         return last - prev < self.plateau_tolerance * max(abs(prev), 1e-6)
 
 
+_STAGE_RANGES: dict[str, tuple[float, float]] = {  # numeric fields: allowed [low, high]
+    "step_height_m": (0.0, 0.2), "slope_angle_deg": (0.0, 60.0), "channel_width_m": (0.063, 1.0),
+    "horizon_actions": (1, round(MAX_HORIZON_S / CONTROL_DT_S)), "max_iterations": (0, MAX_ITERATIONS),
+    "min_iterations": (0, MAX_ITERATIONS), "plateau_window": (1, MAX_ITERATIONS), "plateau_tolerance": (0.0, 10.0),
+    "imitation_episodes": (1, MAX_EPISODES), "imitation_epochs": (1, MAX_ITERATIONS), "imitation_noise": (0.0, 10.0),
+    "height_weight": (0.0, 1e4), "yaw_weight": (0.0, 1e4),
+}
+
+
+def _checked(where: str, raw: dict) -> dict:
+    """Each value of the type and range of its ``Stage`` field (TOML keeps ``"10"`` a string)."""
+    out = {}
+    for key, v in raw.items():
+        default = getattr(Stage, key, None) if key != "name" else ""
+        w = f"{where}.{key}"
+        if isinstance(default, bool):
+            out[key] = checks.boolean(w, v)
+        elif isinstance(default, int):
+            out[key] = checks.integer(w, v, *map(int, _STAGE_RANGES[key]))
+        elif isinstance(default, float):
+            out[key] = checks.number(w, v, *_STAGE_RANGES[key])
+        elif isinstance(default, tuple):
+            if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+                raise SpecError(w, v, "a list of obstacle strings, e.g. [\"step:0.05\", \"slope:20\"]")
+            out[key] = tuple(v)
+        else:
+            out[key] = checks.text(w, v)
+    return out
+
+
 def load_curriculum(path: str | Path | None = None) -> list[Stage]:
     """The stages of a curriculum file; ``[defaults]`` fills what a stage does not set."""
     p = Path(path) if path else DEFAULT_CURRICULUM
@@ -71,15 +103,15 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
     if bad:
         raise SpecError(f"defaults.{bad[0]}", defaults[bad[0]], f"one of {', '.join(sorted(known - {'name'}))}")
     stages = []
+    if not isinstance(defaults, dict) or not isinstance(data.get("stage", []), list):
+        raise SpecError("--curriculum", str(p), "a [defaults] table and [[stage]] tables")
     for i, own in enumerate(data.get("stage", [])):
         unknown = sorted(set(own) - known)
         if unknown:
             raise SpecError(f"stage[{i}].{unknown[0]}", own[unknown[0]], f"one of {', '.join(sorted(known))}")
         if "name" not in own:
             raise SpecError(f"stage[{i}].name", None, "a name for every stage")
-        raw = {**defaults, **own}
-        if "imitation_obstacles" in raw:
-            raw["imitation_obstacles"] = tuple(raw["imitation_obstacles"])
+        raw = {**_checked("defaults", defaults), **_checked(f"stage[{i}]", own)}
         stage = Stage(**raw)
         if stage.kind not in ("trpo", "imitate"):
             raise SpecError(f"stage[{i}].kind", stage.kind, "trpo or imitate")

@@ -53,8 +53,10 @@ class RunningNorm:
         return {"mean": self.mean.copy(), "var": self.var.copy(), "count": np.array(self.count)}
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        self.mean, self.var = np.asarray(state["mean"], np.float64), np.asarray(state["var"], np.float64)
-        self.count = float(state["count"])
+        mean, var = np.asarray(state["mean"], np.float64), np.asarray(state["var"], np.float64)
+        if mean.shape != self.mean.shape or var.shape != self.var.shape:
+            raise ValueError(f"normaliser of shape {mean.shape}, expected {self.mean.shape}")
+        self.mean, self.var, self.count = mean, var, float(state["count"])
 
 
 class GaussianMLPPolicy(nn.Module):

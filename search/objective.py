@@ -10,11 +10,12 @@ from typing import Any
 
 import optuna
 from optuna.artifacts import FileSystemArtifactStore, upload_artifact
+from optuna_dashboard import save_note
 
 from mjcf_builder.export import export_design
 from policies.checkpoint import load_actor
 from policies.finetune import fine_tune
-from roach_design.core.errors import DesignError
+from roach_design.core.errors import DesignError, StudyError, UserError
 from roach_design.evaluation.evaluate import episodes_table, evaluate
 from roach_design.sim.sampling import Sampler
 from roach_design.sim.tasks import env_config_for
@@ -30,6 +31,16 @@ class TrialFailed(RuntimeError):
 
 def _outcome_columns(summary: dict[str, Any]) -> dict[str, float]:
     return {f"outcome_{k.lower().replace(' ', '_')}": v for k, v in summary["outcome_fractions"].items()}
+
+
+def trial_note(s: dict[str, Any], seed: int, timings: dict[str, float]) -> str:
+    """The trial's result as the dashboard shows it beside the trial: value, interval, outcomes."""
+    lo, hi = s["success_ci95"]
+    lines = [f"**success {s['success_rate']:.1%}** (95% Wilson interval {lo:.1%} to {hi:.1%}) over "
+             f"{s['episodes']} episodes, seed {seed}", "", "| outcome | fraction |", "| --- | --- |"]
+    lines += [f"| {k} | {v:.1%} |" for k, v in s["outcome_fractions"].items()]
+    lines += ["", f"fine-tune {timings['finetune_s']:.0f} s, evaluation {timings['eval_s']:.0f} s"]
+    return "\n".join(lines)
 
 
 class Objective:
@@ -53,6 +64,9 @@ class Objective:
         trial_dir = self._mkdir(self.run_dir / "trials" / f"{trial.number:06d}")
         timings = {"build_s": 0.0, "finetune_s": 0.0, "eval_s": 0.0}
         values = {p.path: p.suggest(trial) for p in spec.space if not p.fixed}
+        # the values tried go in every row, a refused design's included
+        row.update({p.path: p.value for p in spec.space if p.fixed})
+        row.update(values)
         try:
             self.on_stage(trial.number, "build")
             try:
@@ -108,16 +122,34 @@ class Objective:
             for f in files:
                 upload_artifact(artifact_store=self.artifacts, file_path=str(f), study_or_trial=trial)
             self.store.write_trial(row, episodes_table(result))
+            save_note(trial, trial_note(s, spec.seed, timings))
             return (s["success_rate"], secondary) if secondary is not None else s["success_rate"]
         except optuna.TrialPruned:
             row.update(state="PRUNED", pruned=True, **timings, total_s=time.perf_counter() - t0)
             self.store.write_trial(row)
             raise
-        except TrialFailed as exc:
-            trial.set_user_attr("fail_reason", str(exc))
-            row.update(state="FAIL", fail_reason=str(exc), **timings, total_s=time.perf_counter() - t0)
-            self.store.write_trial(row)
+        except TrialFailed as exc:  # the design's own fault: recorded, and the study goes on
+            self._fail(trial, row, str(exc), timings, t0)
             raise
+        except KeyboardInterrupt:
+            trial.set_user_attr("interrupted", True)
+            trial.set_user_attr("fail_reason", "interrupted (Ctrl-C); it runs once more on the next 'study run'")
+            raise
+        except Exception as exc:  # not the design's fault (a broken base policy, a full disk): stop the study
+            reason = (f"stopped the study: {type(exc).__name__}: {exc}" if not isinstance(exc, UserError)
+                      else f"stopped the study: {exc}")
+            self._fail(trial, row, reason, timings, t0)
+            raise StudyError(f"trial {trial.number}", type(exc).__name__,
+                             f"a trial that can run ({reason}); fix it, then 'study run' again") from None
+
+    def _fail(self, trial: optuna.Trial, row: dict[str, Any], reason: str, timings: dict[str, float],
+              t0: float) -> None:
+        trial.set_user_attr("fail_reason", reason)
+        row.update(state="FAIL", fail_reason=reason, **timings, total_s=time.perf_counter() - t0)
+        try:
+            self.store.write_trial(row)
+        except OSError:  # the disk is why it failed: the reason is in Optuna
+            pass
 
     def _pictures(self, trial: optuna.Trial, design: Any, actor: Any, value: float, trial_dir: Path) -> list[Path]:
         """A still of every design and, for a new best, a short video; never fails a trial."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -11,8 +10,17 @@ import optuna
 
 import policies
 from policies.finetune import FineTuneTask
-from roach_design.core.design import FIELD_PATHS, Design, bounds, field_info
+from roach_design.core import checks
+from roach_design.core.design import FIELD_PATHS, Design, bounds, field_info, parse_toml, read_text
 from roach_design.core.errors import SpecError, UserError
+from roach_design.core.limits import (
+    MAX_BATCH_ACTIONS,
+    MAX_EPISODES,
+    MAX_HORIZON_S,
+    MAX_ITERATIONS,
+    MAX_SEED,
+    MAX_TRIALS,
+)
 from roach_design.core.task import apply_obstacle
 from roach_design.sim.tasks import SCENARIO_STARTS
 
@@ -116,57 +124,93 @@ def secondary_value(design: Design, name: str) -> float:
     raise KeyError(name)
 
 
+_int, _number, _text, _bool = checks.integer, checks.number, checks.text, checks.boolean
+
+
 def _param(path: str, raw: Any) -> Param:
+    where = f"space.{path}"
     if path not in FIELD_PATHS:
-        raise SpecError(f"space.{path}", raw, f"a design field; known: {', '.join(FIELD_PATHS)}")
+        raise SpecError(where, raw, f"a design field; known: {', '.join(FIELD_PATHS)}")
     f = field_info(path)
     if not isinstance(raw, dict):
         raw = {"value": raw}
     allowed = {"low", "high", "log", "step", "choices", "value"}
     unknown = sorted(set(raw) - allowed)
     if unknown:
-        raise SpecError(f"space.{path}.{unknown[0]}", raw[unknown[0]], f"one of {', '.join(sorted(allowed))}")
+        raise SpecError(f"{where}.{unknown[0]}", raw[unknown[0]], f"one of {', '.join(sorted(allowed))}")
     kinds = [k for k in ("low", "choices", "value") if k in raw]
     if len(kinds) != 1 or ("low" in raw) != ("high" in raw):
-        raise SpecError(f"space.{path}", raw, "exactly one of {low, high}, {choices} or {value}")
+        raise SpecError(where, raw, "exactly one of {low, high}, {choices} or {value}")
+    if ("log" in raw or "step" in raw) and "low" not in raw:
+        key = "log" if "log" in raw else "step"
+        raise SpecError(f"{where}.{key}", raw[key], "only beside low and high")
+    if "choices" in raw:
+        choices = raw["choices"]
+        if not isinstance(choices, list) or not choices:
+            raise SpecError(f"{where}.choices", choices, "a non-empty list of values")
+        if len({repr(c) for c in choices}) != len(choices):
+            raise SpecError(f"{where}.choices", choices, "values listed once each")
     if "min" in f.metadata:
         lo, hi = float(f.metadata["min"]), float(f.metadata["max"])
-        allowed_range = f"within the design's bounds [{lo:g}, {hi:g}]"
         if "low" in raw:
-            low, high = raw["low"], raw["high"]
-            for key, v in (("low", low), ("high", high)):
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
-                    raise SpecError(f"space.{path}.{key}", v, allowed_range)
+            low = _number(f"{where}.low", raw["low"], lo, hi)
+            high = _number(f"{where}.high", raw["high"], lo, hi)
             if low > high:
-                raise SpecError(f"space.{path}.low", low, f"at most high ({high})")
-            if raw.get("log") and low <= 0:
-                raise SpecError(f"space.{path}.low", low, "above 0 for a log scale")
-            return Param(path, float(low), float(high), bool(raw.get("log", False)), raw.get("step"))
+                raise SpecError(f"{where}.low", raw["low"], f"at most high ({high:g})")
+            log = _bool(f"{where}.log", raw.get("log", False))
+            if log and low <= 0:
+                raise SpecError(f"{where}.low", raw["low"], "above 0 for a log scale")
+            step = None
+            if "step" in raw:
+                step = _number(f"{where}.step", raw["step"], 0.0, max(high - low, 0.0), low_open=True)
+                if log:
+                    raise SpecError(f"{where}.step", raw["step"],
+                                    "no step on a log scale (Optuna takes one or the other)")
+            return Param(path, low, high, log, step)
         values = raw["choices"] if "choices" in raw else [raw["value"]]
-        for v in values:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
-                raise SpecError(f"space.{path}", v, allowed_range)
+        floats = tuple(_number(where, v, lo, hi) for v in values)
         if "choices" in raw:
-            return Param(path, choices=tuple(float(v) for v in values))
-        return Param(path, value=float(values[0]))
+            return Param(path, choices=floats)
+        return Param(path, value=floats[0])
     allowed_values = f.metadata.get("choices", (True, False))
+    if "low" in raw:
+        raise SpecError(where, raw, "choices or a value (not a range)")
     values = raw["choices"] if "choices" in raw else [raw["value"]]
     for v in values:
         if v not in allowed_values or type(v) is not type(allowed_values[0]):
-            raise SpecError(f"space.{path}", v, f"one of {', '.join(map(str, allowed_values))}")
-    if "low" in raw:
-        raise SpecError(f"space.{path}", raw, "choices or a value (not a range)")
+            raise SpecError(where, v, f"one of {', '.join(map(str, allowed_values))}")
     return Param(path, choices=tuple(values)) if "choices" in raw else Param(path, value=values[0])
 
 
+# table -> key -> (StudySpec attribute or None, checker(where, value) -> value)
+_SCHEMA: dict[str, dict[str, tuple[str | None, Any]]] = {
+    "study": {"seed": ("seed", lambda w, v: _int(w, v, 0, MAX_SEED)),
+              "base_policy": ("base_policy", _text)},
+    "task": {"scenario": ("scenario", lambda w, v: _text(w, v, tuple(SCENARIO_STARTS))),
+             "obstacle": ("obstacle", _text),
+             "horizon_s": ("horizon_s", lambda w, v: _number(w, v, 0.0, MAX_HORIZON_S, low_open=True))},
+    "budget": {"finetune_iterations": ("finetune_iterations", lambda w, v: _int(w, v, 0, MAX_ITERATIONS)),
+               "finetune_batch_actions": ("finetune_batch_actions", lambda w, v: _int(w, v, 1, MAX_BATCH_ACTIONS)),
+               "eval_episodes": ("eval_episodes", lambda w, v: _int(w, v, 1, MAX_EPISODES)),
+               "report_every": ("report_every", lambda w, v: _int(w, v, 1, MAX_ITERATIONS))},
+    "sampler": {"kind": ("sampler", lambda w, v: _text(w, v, SAMPLERS)),
+                "n_startup_trials": ("sampler_startup_trials", lambda w, v: _int(w, v, 0, MAX_TRIALS))},
+    "pruner": {"kind": ("pruner", lambda w, v: _text(w, v, PRUNERS)),
+               "n_startup_trials": ("pruner_startup_trials", lambda w, v: _int(w, v, 0, MAX_TRIALS)),
+               "n_warmup_steps": ("pruner_warmup_steps", lambda w, v: _int(w, v, 0, MAX_ITERATIONS))},
+    "objectives": {"primary": (None, lambda w, v: _text(w, v, ("success_rate",))),
+                   "secondary": ("secondary_objective", lambda w, v: _text(w, v, SECONDARY_OBJECTIVES))},
+}
+
+
 def parse_spec(text: str, where: str = "spec") -> StudySpec:
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError("--spec", where, f"valid TOML ({exc})") from None
+    data = parse_toml(text, "--spec", where, SpecError)
     unknown = sorted(set(data) - TOP_KEYS)
     if unknown:
         raise SpecError(unknown[0], data[unknown[0]], f"one of the tables {', '.join(sorted(TOP_KEYS))}")
+    for table in data:
+        if not isinstance(data[table], dict):
+            raise SpecError(table, data[table], f"a table [{table}]")
     space_raw = data.get("space", {})
     # TOML nests dotted keys: {"magnets": {"cover_m": {...}}}
     flat: dict[str, Any] = {}
@@ -180,47 +224,21 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
     if not any(not p.fixed for p in space):
         raise SpecError("space", sorted(flat), "at least one searched field (low/high or choices)")
     kw: dict[str, Any] = {"space": space, "source": text}
-    tables = {
-        "study": {"seed": "seed", "base_policy": "base_policy"},
-        "task": {"scenario": "scenario", "obstacle": "obstacle", "horizon_s": "horizon_s"},
-        "budget": {"finetune_iterations": "finetune_iterations", "finetune_batch_actions": "finetune_batch_actions",
-                   "eval_episodes": "eval_episodes", "report_every": "report_every"},
-        "sampler": {"kind": "sampler", "n_startup_trials": "sampler_startup_trials"},
-        "pruner": {"kind": "pruner", "n_startup_trials": "pruner_startup_trials",
-                   "n_warmup_steps": "pruner_warmup_steps"},
-        "objectives": {"secondary": "secondary_objective", "primary": None},
-    }
-    for table, keys in tables.items():
+    for table, keys in _SCHEMA.items():
         for k, v in data.get(table, {}).items():
             if k not in keys:
                 raise SpecError(f"{table}.{k}", v, f"one of {', '.join(keys)}")
-            if keys[k]:
-                kw[keys[k]] = v
+            attr, check = keys[k]
+            value = check(f"{table}.{k}", v)
+            if attr:
+                kw[attr] = value
     spec = StudySpec(**kw)
-    _check_spec(spec, data)
+    _check_spec(spec)
     return spec
 
 
-def _check_spec(spec: StudySpec, data: dict[str, Any]) -> None:
-    if data.get("objectives", {}).get("primary", "success_rate") != "success_rate":
-        raise SpecError("objectives.primary", data["objectives"]["primary"], "success_rate (maximized)")
-    if spec.secondary_objective is not None and spec.secondary_objective not in SECONDARY_OBJECTIVES:
-        raise SpecError("objectives.secondary", spec.secondary_objective, f"one of {', '.join(SECONDARY_OBJECTIVES)}")
-    if spec.scenario not in SCENARIO_STARTS:
-        raise SpecError("task.scenario", spec.scenario, f"one of {', '.join(SCENARIO_STARTS)}")
-    if spec.sampler not in SAMPLERS:
-        raise SpecError("sampler.kind", spec.sampler, f"one of {', '.join(SAMPLERS)}")
-    if spec.pruner not in PRUNERS:
-        raise SpecError("pruner.kind", spec.pruner, f"one of {', '.join(PRUNERS)}")
-    for key, v, lo in (("budget.finetune_iterations", spec.finetune_iterations, 0),
-                       ("budget.finetune_batch_actions", spec.finetune_batch_actions, 1),
-                       ("budget.eval_episodes", spec.eval_episodes, 1), ("budget.report_every", spec.report_every, 1)):
-        if not isinstance(v, int) or v < lo:
-            raise SpecError(key, v, f"an integer of at least {lo}")
-    if isinstance(spec.horizon_s, bool) or not (isinstance(spec.horizon_s, (int, float)) and spec.horizon_s > 0):
-        raise SpecError("task.horizon_s", spec.horizon_s, "a positive number of seconds")
-    if isinstance(spec.seed, bool) or not isinstance(spec.seed, int) or spec.seed < 0:
-        raise SpecError("study.seed", spec.seed, "an integer of at least 0")
+def _check_spec(spec: StudySpec) -> None:
+    """What needs several fields or a design: the obstacle, and ranges against geometry."""
     try:
         apply_obstacle(Design(), spec.obstacle, "task.obstacle")
     except UserError as exc:
@@ -241,7 +259,4 @@ def _check_spec(spec: StudySpec, data: dict[str, Any]) -> None:
 
 
 def load_spec(path: str | Path) -> StudySpec:
-    p = Path(path)
-    if not p.is_file():
-        raise SpecError("--spec", str(p), "an existing study spec TOML file")
-    return parse_spec(p.read_text(), str(p))
+    return parse_spec(read_text(path, "--spec", SpecError), str(path))

@@ -27,12 +27,58 @@ except ImportError:  # pragma: no cover
 warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
 
 HEARTBEAT_S = float(os.environ.get("ROACH_DESIGN_HEARTBEAT_S", "10"))
-MAX_RETRY = 3
+MAX_RETRY = 1  # a lost trial runs once more, never more (see study._requeue_interrupted)
+
+
+STORAGE_ENV = "ROACH_DESIGN_STORAGE"
+_SECRET_QUERY = re.compile(r"([?&](?:password|passwd|pass|sslpassword|pwd)=)[^&#]*", re.IGNORECASE)
+
+
+def _split(url: str) -> tuple[str, str | None, str]:
+    """(scheme://, userinfo or None, rest). The userinfo ends at the LAST '@', so a
+    password holding an unencoded '@' is still all userinfo (and never printed)."""
+    scheme, sep, rest = url.partition("://")
+    at = rest.rfind("@") if sep else -1
+    if at < 0:
+        return scheme + sep, None, rest if sep else url
+    return scheme + sep, rest[:at], rest[at + 1:]
+
+
+def _replace_password(url: str, replacement: str | None) -> str:
+    head, userinfo, rest = _split(url)
+    if replacement is None:
+        rest = _strip_query_secret(rest)
+    else:
+        rest = _SECRET_QUERY.sub(lambda m: m.group(1) + replacement, rest)
+    if userinfo is None:
+        return head + rest
+    user, colon, _ = userinfo.partition(":")
+    if not colon:
+        return f"{head}{userinfo}@{rest}"
+    return f"{head}{user}:{replacement}@{rest}" if replacement is not None else f"{head}{user}@{rest}"
+
+
+def _strip_query_secret(rest: str) -> str:
+    out = _SECRET_QUERY.sub("", rest)
+    if "?" not in out and "&" in out:  # the first parameter was the password
+        out = out.replace("&", "?", 1)
+    return out
 
 
 def redact(url: str) -> str:
-    """The URL with its password replaced, for messages and logs."""
-    return re.sub(r"(://[^:/@]+):[^@]*@", r"\1:***@", url)
+    """The URL with any password shown as ***, for messages and logs."""
+    return _replace_password(url, "***")
+
+
+def without_password(url: str) -> str:
+    """The URL with any password removed: safe to save beside a study. libpq then takes
+    the password from PGPASSWORD or ~/.pgpass, or the user passes the URL again (``--storage``
+    or ROACH_DESIGN_STORAGE)."""
+    return _replace_password(url, None)
+
+
+def has_password(url: str) -> bool:
+    return without_password(url) != url
 
 
 def make_storage(url: str, heartbeat_s: float | None = None) -> optuna.storages.BaseStorage:

@@ -8,7 +8,9 @@ import multiprocessing as mp
 import os
 import re
 import shutil
+import sys
 import tempfile
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -16,11 +18,12 @@ from typing import Any
 import optuna
 
 from mjcf_builder.export import export_design
-from policies.checkpoint import read_meta
+from policies.checkpoint import check as check_checkpoint
 from roach_design.core.errors import StudyError, UserError
+from roach_design.core.process import die_with_parent
 from search.objective import Objective, TrialFailed
 from search.spec import StudySpec, load_spec, parse_spec
-from search.storage import make_storage, redact
+from search.storage import STORAGE_ENV, make_storage, redact, without_password
 
 RUNS_ENV = "ROACH_DESIGN_RUNS"
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -59,40 +62,111 @@ def _check_name(name: str) -> None:
 
 
 def _storage(name: str, storage: str | None) -> str:
+    """--storage, else $ROACH_DESIGN_STORAGE, else the study's storage.txt (saved without
+    its password), else the SQLite file in the run folder."""
     if storage:
         return storage
+    if os.environ.get(STORAGE_ENV):
+        return os.environ[STORAGE_ENV]
     pointer = run_dir(name) / "storage.txt"
     return pointer.read_text().strip() if pointer.exists() else default_storage(name)
 
 
-def create(name: str, spec_path: str | Path, storage: str | None = None, load_if_exists: bool = False) -> optuna.Study:
+def _write_private(path: Path, text: str) -> None:
+    """A file only its owner reads (0600), written whole or not at all."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def _check_database(url: str) -> None:
+    """A missing SQLite file is an error: opening it would silently make a new, empty study."""
+    if url.startswith("sqlite:///"):
+        path = url[len("sqlite:///"):].split("?", 1)[0]
+        if path and path != ":memory:" and not Path(path).is_file():
+            raise StudyError("--storage", url, f"an existing study database ({path} is missing; 'study create' "
+                                               "makes a new study)")
+
+
+def spec_diff(old: str, new: str) -> list[str]:
+    """What changed between two spec texts, one ``key: old -> new`` line per value."""
+    def flat(text: str) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+
+        def walk(prefix: str, v: Any) -> None:
+            if isinstance(v, dict):
+                for k, vv in v.items():
+                    walk(f"{prefix}.{k}" if prefix else k, vv)
+            else:
+                out[prefix] = v
+        walk("", tomllib.loads(text))
+        return out
+
+    a, b = flat(old), flat(new)
+    return [f"{k}: {a.get(k, '(unset)')!r} -> {b.get(k, '(unset)')!r}" for k in sorted(set(a) | set(b))
+            if a.get(k, "(unset)") != b.get(k, "(unset)")]
+
+
+def create(name: str, spec_path: str | Path, storage: str | None = None, load_if_exists: bool = False,
+           replace_spec: bool = False) -> optuna.Study:
     _check_name(name)
     spec = load_spec(spec_path)
     try:
-        read_meta(spec.base_policy_dir)
+        check_checkpoint(spec.base_policy_dir, "study.base_policy")
     except UserError as exc:
         raise StudyError("study.base_policy", spec.base_policy, exc.allowed) from None
+    url = storage or os.environ.get(STORAGE_ENV) or default_storage(name)
     folder = run_dir(name)
-    folder.mkdir(parents=True, exist_ok=True)
-    url = storage or default_storage(name)
-    try:
-        study = optuna.create_study(study_name=name, storage=make_storage(url), directions=spec.directions,
-                                    sampler=spec.make_sampler(), pruner=spec.make_pruner(),
-                                    load_if_exists=load_if_exists)
-    except optuna.exceptions.DuplicatedStudyError:
-        raise StudyError("NAME", name, "a new study name (it exists; pass --load-if-exists to reuse it)") from None
+    folder.mkdir(parents=True, exist_ok=True)  # the SQLite default lives in it
+    store = make_storage(url)  # unreachable or refused: an error before anything is written
+    existing = {s.study_name for s in optuna.get_all_study_summaries(storage=store)}
+    if name in existing:
+        if not load_if_exists:
+            raise StudyError("NAME", name, "a new study name (it exists; pass --load-if-exists to reuse it)")
+        old = optuna.load_study(study_name=name, storage=store)
+        _check_same_spec(old, spec, str(spec_path), replace_spec)
+    study = optuna.create_study(study_name=name, storage=store, directions=spec.directions,
+                                sampler=spec.make_sampler(), pruner=spec.make_pruner(), load_if_exists=True)
     study.set_user_attr("spec_toml", spec.source)
     study.set_user_attr("run_dir", str(folder.resolve()))
+    set_metric_names(study, spec)
     (folder / "spec.toml").write_text(spec.source)
-    (folder / "storage.txt").write_text(url + "\n")
+    _write_private(folder / "storage.txt", without_password(url) + "\n")
     return study
+
+
+def _check_same_spec(study: optuna.Study, spec: StudySpec, where: str, replace_spec: bool) -> None:
+    """--load-if-exists keeps the study's spec; a different one is refused with what differs."""
+    old_text = study.user_attrs.get("spec_toml", "")
+    if not old_text or parse_spec(old_text) == spec:
+        return
+    changes = spec_diff(old_text, spec.source)
+    if not replace_spec:
+        raise StudyError("--spec", where, "the spec this study was created with, or --replace-spec to replace it; "
+                                          "changed: " + "; ".join(changes))
+    old = parse_spec(old_text)
+    if old.space != spec.space and study.get_trials(deepcopy=False):
+        raise StudyError("--spec", where, "the same [space] as the study's trials were drawn from (changed: "
+                                          + "; ".join(c for c in changes if c.startswith("space.")) + "); "
+                                          "create a new study for a new search space")
+    if old.directions != spec.directions:
+        raise StudyError("--spec", where, "the same objectives (Optuna fixes a study's directions)")
+
+
+def set_metric_names(study: optuna.Study, spec: StudySpec) -> None:
+    """Names the dashboard shows instead of "Objective 0"."""
+    names = ["success_rate"] + ([spec.secondary_objective] if spec.secondary_objective else [])
+    study.set_metric_names(names)
 
 
 def load(name: str, storage: str | None = None, heartbeat_s: float | None = None) -> tuple[optuna.Study, StudySpec]:
     _check_name(name)
     url = _storage(name, storage)
-    if storage is None and not (run_dir(name) / "storage.txt").exists():
+    if storage is None and not os.environ.get(STORAGE_ENV) and not (run_dir(name) / "storage.txt").exists():
         raise StudyError("NAME", name, f"an existing study (no run folder {run_dir(name)}; 'study create' first)")
+    _check_database(url)
     store = make_storage(url, heartbeat_s)
     if name not in {s.study_name for s in optuna.get_all_study_summaries(storage=store)}:
         raise StudyError("NAME", name, f"an existing study in {redact(url)} (create it with 'study create')")
@@ -106,22 +180,45 @@ def _optimize(name: str, storage: str | None, n_trials: int, timeout: float | No
               worker_id: str, on_stage: Any = None, callbacks: list[Any] | None = None,
               heartbeat_s: float | None = None) -> None:
     study, spec = load(name, storage, heartbeat_s)
+    try:  # a base policy broken since 'create' stops the study before any trial
+        check_checkpoint(spec.base_policy_dir, "study.base_policy")
+    except UserError as exc:
+        raise StudyError("study.base_policy", spec.base_policy, exc.allowed) from None
     _requeue_interrupted(study)
     objective = Objective(spec, run_dir(name), sampling_workers, worker_id, on_stage)
     study.optimize(objective, n_trials=n_trials, timeout=timeout, catch=(TrialFailed,),
                    callbacks=callbacks or [], gc_after_trial=True)
 
 
+def retry_of(t: optuna.trial.FrozenTrial) -> int | None:
+    """The trial this one retries: after a lost heartbeat (Optuna's callback) or a Ctrl-C (ours)."""
+    n = t.system_attrs.get("failed_trial", t.user_attrs.get("retry_of"))
+    return int(n) if n is not None else None
+
+
+def fail_reason(t: optuna.trial.FrozenTrial, retried_as: int | None = None) -> str:
+    """Why a trial failed, never empty: its own reason, else how it stopped."""
+    again = f"; retried as trial {retried_as}" if retried_as is not None else ""
+    if t.user_attrs.get("fail_reason"):
+        return t.user_attrs["fail_reason"] + again
+    return "its worker stopped without finishing it (killed, or its heartbeat was lost)" + again
+
+
 def _requeue_interrupted(study: optuna.Study) -> None:
-    """Trials stopped by Ctrl-C are FAIL without a reason: run them again, once each."""
-    done = set(study.user_attrs.get("requeued", []))
-    again = [t for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.FAIL,))
-             if "fail_reason" not in t.user_attrs and t.number not in done
-             and "failed_trial" not in t.system_attrs and t.params]
+    """A trial stopped by Ctrl-C or a lost worker runs once more, whoever notices first.
+
+    Optuna's heartbeat callback retries a stale trial once (``max_retry=1``); this takes
+    the FAIL trials that neither it nor an earlier run retried, and that are not retries
+    themselves, so no design runs more than twice and none's reason is lost.
+    """
+    optuna.storages.fail_stale_trials(study)  # stale RUNNING trials: the callback retries them now
+    trials = study.get_trials(deepcopy=False)
+    retried = {retry_of(t) for t in trials} - {None}
+    again = [t for t in trials if t.state == optuna.trial.TrialState.FAIL and t.params
+             and (t.user_attrs.get("interrupted") or not t.user_attrs.get("fail_reason"))
+             and t.number not in retried and retry_of(t) is None]
     for t in again:
         study.enqueue_trial(t.params, user_attrs={"retry_of": t.number})
-    if again:
-        study.set_user_attr("requeued", sorted(done | {t.number for t in again}))
 
 
 def worker(name: str, storage: str | None, n_trials: int | None, timeout: float | None = None,
@@ -138,7 +235,14 @@ def worker(name: str, storage: str | None, n_trials: int | None, timeout: float 
 
 
 def _worker_main(name: str, storage: str | None, n_trials: int, timeout: float | None, worker_id: str) -> None:
-    worker(name, storage, n_trials, timeout)
+    die_with_parent()
+    try:
+        worker(name, storage, n_trials, timeout)
+    except UserError as exc:  # one line, and the parent stops the other workers
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        sys.exit(130)
 
 
 def run(name: str, n_trials: int, workers: int = 1, timeout: float | None = None, storage: str | None = None,
@@ -157,9 +261,28 @@ def run(name: str, n_trials: int, workers: int = 1, timeout: float | None = None
                  for i, n in enumerate(shares) if n]
         for p in procs:
             p.start()
-        for p in procs:
-            p.join()
+        try:
+            _join_all(procs)
+        finally:
+            for p in procs:  # Ctrl-C or an error here: no worker outlives this process
+                if p.is_alive():
+                    p.terminate()
+                p.join()
     return load(name, storage)[0]
+
+
+def _join_all(procs: list[Any]) -> None:
+    """Wait for every worker; the first that fails stops the study."""
+    alive = list(procs)
+    while alive:
+        for p in list(alive):
+            p.join(timeout=0.2)
+            if p.exitcode is None:
+                continue
+            alive.remove(p)
+            if p.exitcode != 0:
+                raise StudyError("study run", f"worker exit code {p.exitcode}",
+                                 "workers that finish their trials (its error is printed above)")
 
 
 def status(name: str, storage: str | None = None) -> dict[str, Any]:
@@ -182,7 +305,8 @@ def status(name: str, storage: str | None = None) -> dict[str, Any]:
             out["importances_note"] = str(exc)
     failed = [t for t in trials if t.state == optuna.trial.TrialState.FAIL]
     if failed:
-        out["failures"] = [{"trial": t.number, "reason": t.user_attrs.get("fail_reason", "")} for t in failed]
+        retries = {retry_of(t): t.number for t in trials if retry_of(t) is not None}
+        out["failures"] = [{"trial": t.number, "reason": fail_reason(t, retries.get(t.number))} for t in failed]
     return out
 
 
@@ -202,11 +326,13 @@ def export_best(name: str, out_dir: str | Path, storage: str | None = None) -> l
     best = _best_trials(study, spec)
     for t in best:
         folder = out if len(best) == 1 else out / f"trial-{t.number:06d}"
+        src = run_dir(name) / "trials" / f"{t.number:06d}" / "policy"
+        if not (src / "weights.npz").is_file():
+            raise StudyError("NAME", name, f"a study whose best trial keeps its policy ({src} is missing; the "
+                                           "design alone: 'export-mjcf' with the trial's parameters)")
         design = spec.design({k: v for k, v in t.params.items()})
         export_design(design, folder)
-        src = run_dir(name) / "trials" / f"{t.number:06d}" / "policy"
-        if src.exists():
-            shutil.copytree(src, folder / "policy", dirs_exist_ok=True)
+        shutil.copytree(src, folder / "policy", dirs_exist_ok=True)
         (folder / "evaluation.json").write_text(json.dumps(
             {"trial": t.number, "values": t.values, **t.user_attrs}, indent=2, default=str) + "\n")
         folders.append(folder)
@@ -215,9 +341,16 @@ def export_best(name: str, out_dir: str | Path, storage: str | None = None) -> l
 
 def dashboard(name: str, port: int = 8080, storage: str | None = None) -> None:
     """optuna-dashboard on the study's storage, on 127.0.0.1 only, with its artifacts."""
+    import socket
+
     from optuna.artifacts import FileSystemArtifactStore
     from optuna_dashboard import run_server
 
     load(name, storage)
+    with socket.socket() as probe:  # a port in use is an error now, not a traceback from the server
+        try:
+            probe.bind(("127.0.0.1", port))
+        except OSError as exc:
+            raise StudyError("--port", port, f"a free port on 127.0.0.1 ({exc.strerror})") from None
     store = FileSystemArtifactStore(str(run_dir(name) / "artifacts"))
     run_server(_storage(name, storage), host="127.0.0.1", port=port, artifact_store=store)

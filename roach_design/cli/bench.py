@@ -19,6 +19,7 @@ from roach_design.bench import (
     bench_trial,
     bench_trpo,
 )
+from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS, Finite
 
 
 @click.group()
@@ -27,9 +28,10 @@ def bench() -> None:
 
 
 @bench.command("sim")
-@click.option("--actions", default=TRPOConfig.batch_actions, show_default=True, help="actions in the sampled batch")
-@click.option("--workers", default=2, show_default=True, help="worker processes")
-@click.option("--seed", default=0, show_default=True)
+@click.option("--actions", default=TRPOConfig.batch_actions, show_default=True, type=BATCH,
+              help="actions in the sampled batch")
+@click.option("--workers", default=2, show_default=True, type=WORKERS, help="worker processes")
+@click.option("--seed", default=0, show_default=True, type=SEED)
 @click.option("--json", "as_json", is_flag=True, help="print one JSON object")
 def bench_sim_cmd(actions: int, workers: int, seed: int, as_json: bool) -> None:
     """Raw mj_step vs environment sampling throughput with a policy in the loop."""
@@ -45,8 +47,8 @@ def bench_sim_cmd(actions: int, workers: int, seed: int, as_json: bool) -> None:
 
 
 @bench.command("trpo")
-@click.option("--workers", default=2, show_default=True)
-@click.option("--seed", default=0, show_default=True)
+@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@click.option("--seed", default=0, show_default=True, type=SEED)
 @click.option("--json", "as_json", is_flag=True)
 def bench_trpo_cmd(workers: int, seed: int, as_json: bool) -> None:
     """One TRPO iteration on our environment: sampling time vs update time."""
@@ -73,7 +75,7 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
 
 @bench.command("scale")
 @click.option("--spec", "spec_path", default="studies/quickstart.toml", show_default=True)
-@click.option("--trials", default=4, show_default=True, help="trials per configuration")
+@click.option("--trials", default=4, show_default=True, type=TRIALS, help="trials per configuration")
 @click.option("--json", "as_json", is_flag=True)
 def bench_scale_cmd(spec_path: str, trials: int, as_json: bool) -> None:
     """Trials per hour with 1 and 2 workers on this machine, and their ratio."""
@@ -87,37 +89,35 @@ def bench_scale_cmd(spec_path: str, trials: int, as_json: bool) -> None:
 
 @bench.command("pruning")
 @click.option("--spec", "spec_path", default="studies/quickstart.toml", show_default=True)
-@click.option("--trials", default=8, show_default=True)
-@click.option("--good", default=0.5, show_default=True, help="success rate that makes a design good")
+@click.option("--trials", default=8, show_default=True, type=TRIALS)
+@click.option("--good", default=0.5, show_default=True, type=Finite(0.0, 1.0),
+              help="success rate that makes a design good")
 def bench_pruning_cmd(spec_path: str, trials: int, good: float) -> None:
     """Pruning on vs off: trials per hour and good designs per hour, same spec and seed."""
     click.echo(json.dumps(bench_pruning(spec_path, trials, good), indent=1))
 
 
-
 @bench.command("contacts")
-@click.option("--episodes", default=20, show_default=True)
-@click.option("--seed", default=0, show_default=True)
+@click.option("--episodes", default=20, show_default=True, type=EPISODES)
+@click.option("--seed", default=0, show_default=True, type=SEED)
 def bench_contacts_cmd(episodes: int, seed: int) -> None:
     """Leg penetration into floor and step, shell-shell overlap (p50, p99, max) in scripted climbs."""
     click.echo(json.dumps(bench_contacts(episodes, seed), indent=1))
 
 
-
 @bench.command("premise")
-@click.option("--episodes", default=200, show_default=True)
-@click.option("--seed", default=0, show_default=True)
+@click.option("--episodes", default=200, show_default=True, type=EPISODES)
+@click.option("--seed", default=0, show_default=True, type=SEED)
 def bench_premise_cmd(episodes: int, seed: int) -> None:
     """A lone robot and the unconnected pair on the 5 cm step: both should (almost) never climb."""
     click.echo(json.dumps(bench_premise(episodes, seed), indent=1))
 
 
-
 @bench.command("mechanism")
-@click.option("--trials", default=114, show_default=True)
-@click.option("--episodes", default=16, show_default=True, help="screening episodes per trial")
-@click.option("--confirm-episodes", default=200, show_default=True)
-@click.option("--seed", default=0, show_default=True)
+@click.option("--trials", default=114, show_default=True, type=TRIALS)
+@click.option("--episodes", default=16, show_default=True, type=EPISODES, help="screening episodes per trial")
+@click.option("--confirm-episodes", default=200, show_default=True, type=EPISODES)
+@click.option("--seed", default=0, show_default=True, type=SEED)
 def bench_mechanism_cmd(trials: int, episodes: int, confirm_episodes: int, seed: int) -> None:
     """The search behind the default mechanism: TPE with the scripted climber, then a paired confirmation."""
     click.echo(json.dumps(bench_mechanism(trials, episodes, confirm_episodes, seed), indent=1))

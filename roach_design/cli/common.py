@@ -1,14 +1,107 @@
-"""Options and loaders shared by several command groups."""
+"""Options, option types and loaders shared by several command groups.
+
+Every option is checked when it is parsed, before any work starts: counts and seeds
+against the bounds in ``roach_design.core.limits``, numbers for being finite, and
+output folders for being writable (a result is never computed and then lost).
+"""
 
 from __future__ import annotations
 
+import math
+import os
+import tempfile
+from pathlib import Path
 from typing import Any
 
 import click
 
 from roach_design.core.design import Design
 from roach_design.core.errors import OptionError
+from roach_design.core.limits import (
+    MAX_BATCH_ACTIONS,
+    MAX_EPISODES,
+    MAX_HORIZON_S,
+    MAX_ITERATIONS,
+    MAX_SEED,
+    MAX_TRIALS,
+    MAX_WORKERS,
+)
 from roach_design.sim.scripted import ScriptedClimber
+
+
+class Finite(click.ParamType):
+    """A finite float in [lo, hi] (or (lo, hi]); ``nan`` and ``inf`` are refused."""
+
+    name = "number"
+
+    def __init__(self, lo: float, hi: float, low_open: bool = False) -> None:
+        self.lo, self.hi, self.low_open = lo, hi, low_open
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> float:
+        try:
+            x = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        inside = (self.lo < x if self.low_open else self.lo <= x) and x <= self.hi
+        if not (math.isfinite(x) and inside):
+            span = f"above {self.lo:g} and at most {self.hi:g}" if self.low_open else f"from {self.lo:g} to {self.hi:g}"
+            self.fail(f"{value!r} is not allowed: a finite number {span}", param, ctx)
+        return x
+
+
+SEED = click.IntRange(0, MAX_SEED)
+EPISODES = click.IntRange(1, MAX_EPISODES)
+WORKERS = click.IntRange(0, MAX_WORKERS)  # sampling processes; 0 samples in the calling process
+TRIAL_WORKERS = click.IntRange(1, MAX_WORKERS)
+BATCH = click.IntRange(1, MAX_BATCH_ACTIONS)
+ITERATIONS = click.IntRange(0, MAX_ITERATIONS)
+TRIALS = click.IntRange(1, MAX_TRIALS)
+HORIZON = Finite(0.0, MAX_HORIZON_S, low_open=True)
+SECONDS = Finite(0.0, 1e8, low_open=True)
+PORT = click.IntRange(1, 65535)
+PIXELS = click.IntRange(16, 4096)
+
+
+def check_writable_dir(option: str, path: str | Path) -> Path:
+    """Raise an ``OptionError`` now if the folder could not be made or written later.
+
+    Probes the nearest existing folder with a temporary file and creates nothing, so a
+    command refused for another reason leaves no empty folder behind.
+    """
+    p = Path(path)
+    anc = next(a for a in (p, *p.parents) if a.exists() or a == a.parent)
+    if not anc.is_dir():
+        raise OptionError(option, str(path), f"a folder path ({anc} is a file)")
+    try:
+        with tempfile.NamedTemporaryFile(dir=anc, prefix=".write-check-"):
+            pass
+    except OSError as exc:
+        raise OptionError(option, str(path), f"a folder this user can write ({anc}: {exc.strerror or exc})") from None
+    return p
+
+
+def check_writable_file(option: str, path: str | Path, suffixes: tuple[str, ...]) -> Path:
+    p = Path(path)
+    if p.suffix.lower() not in suffixes:
+        raise OptionError(option, str(path), f"a file ending in {', '.join(suffixes)}")
+    if p.is_dir():
+        raise OptionError(option, str(path), "a file path (this is a folder)")
+    check_writable_dir(option, p.parent)
+    if p.exists() and not os.access(p, os.W_OK):
+        raise OptionError(option, str(path), "a file this user can write")
+    return p
+
+
+def out_dir_callback(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
+    """``--out`` folders are checked as the option is parsed, before any episode runs."""
+    if value is not None:
+        check_writable_dir(param.opts[0], value)
+    return value
+
+
+def out_dir_option(required: bool = True, help: str = "output folder") -> Any:
+    return click.option("--out", "out_dir", required=required, default=None, type=click.Path(file_okay=False),
+                        callback=out_dir_callback, help=help)
 
 
 def load_design(path: str | None) -> Design:

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from mjcf_builder.export import export_design
-from roach_design.cli.common import load_design
+from roach_design.cli.common import load_design, out_dir_option
 
 
 @click.command("design")
@@ -19,7 +19,7 @@ def design_cmd(design_path: str | None) -> None:
 
 @click.command("export-mjcf")
 @click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML (default: paper design)")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="output folder")
+@out_dir_option()
 def export_mjcf(design_path: str | None, out_dir: str) -> None:
     """Write scene.xml, design.toml and build_sheet.md for hardware builders."""
     paths = export_design(load_design(design_path), Path(out_dir))

@@ -7,7 +7,17 @@ from pathlib import Path
 
 import click
 
-from roach_design.cli.common import actor_options, load_actor, load_design
+from roach_design.cli.common import (
+    EPISODES,
+    HORIZON,
+    SEED,
+    WORKERS,
+    Finite,
+    actor_options,
+    load_actor,
+    load_design,
+    out_dir_option,
+)
 from roach_design.core.task import PAPER_BACK_START_XY_M, apply_obstacle
 from roach_design.evaluation.evaluate import (
     DEFAULT_EPISODES,
@@ -22,17 +32,17 @@ from roach_design.evaluation.evaluate import (
 @click.group("evaluate", invoke_without_command=True)
 @click.pass_context
 @actor_options
-@click.option("--scenario", default="full", show_default=True, help="full, I, II or III")
+@click.option("--scenario", default="full", show_default=True, type=click.Choice(["full", "I", "II", "III"]))
 @click.option("--obstacle", default=None, help="step:0.05 (m) or slope:30 (deg) or flat; default: the design's")
-@click.option("--start-x", type=float, default=None,
+@click.option("--start-x", type=Finite(-1.0, 1.0), default=None,
               help=f"primitive I: back robot's x2 (m) [default {PAPER_BACK_START_XY_M[0]}]")
-@click.option("--start-y", type=float, default=None,
+@click.option("--start-y", type=Finite(-1.0, 1.0), default=None,
               help=f"primitive I: back robot's y2 (m) [default {PAPER_BACK_START_XY_M[1]}]")
-@click.option("--episodes", default=DEFAULT_EPISODES, show_default=True)
-@click.option("--horizon", type=float, default=None, help="seconds (default 30 full, 10 I, 15 II/III)")
-@click.option("--seed", default=DEFAULT_SEED, show_default=True)
-@click.option("--workers", default=2, show_default=True)
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, help="folder for the results")
+@click.option("--episodes", default=DEFAULT_EPISODES, show_default=True, type=EPISODES)
+@click.option("--horizon", type=HORIZON, default=None, help="seconds (default 30 full, 10 I, 15 II/III)")
+@click.option("--seed", default=DEFAULT_SEED, show_default=True, type=SEED)
+@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@out_dir_option(required=False, help="folder for the results")
 @click.option("--json", "as_json", is_flag=True, help="print the summary as JSON")
 def evaluate_cmd(ctx, policy_dir, controller, design_path, scenario, obstacle, start_x, start_y, episodes, horizon,
                  seed, workers, out_dir, as_json) -> None:
@@ -68,11 +78,11 @@ def evaluate_cmd(ctx, policy_dir, controller, design_path, scenario, obstacle, s
 
 def _batch_options(f):
     for opt in reversed([
-        click.option("--episodes", default=DEFAULT_EPISODES, show_default=True,
+        click.option("--episodes", default=DEFAULT_EPISODES, show_default=True, type=EPISODES,
                      help="episodes per obstacle or position"),
-        click.option("--seed", default=DEFAULT_SEED, show_default=True),
-        click.option("--workers", default=2, show_default=True),
-        click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False)),
+        click.option("--seed", default=DEFAULT_SEED, show_default=True, type=SEED),
+        click.option("--workers", default=2, show_default=True, type=WORKERS),
+        out_dir_option(),
     ]):
         f = opt(f)
     return actor_options(f)
@@ -80,7 +90,7 @@ def _batch_options(f):
 
 @evaluate_cmd.command("table")
 @_batch_options
-@click.option("--horizon", type=float, default=None, help="seconds per episode (default 15)")
+@click.option("--horizon", type=HORIZON, default=None, help="seconds per episode (default 15)")
 def evaluate_table_cmd(policy_dir, controller, design_path, episodes, seed, workers, out_dir, horizon) -> None:
     """The paper's Table 4.1: slopes of 20-50 deg and steps of 3-6 cm, beside its numbers."""
     design = load_design(design_path)

@@ -12,17 +12,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from mjcf_builder.magnet_check import magnet_report  # noqa: E402
-from roach_design.cli.common import load_design  # noqa: E402
+from roach_design.cli.common import load_design, out_dir_option  # noqa: E402
 
 
 @click.command("magnets")
 @click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML (default: paper design)")
 @click.option("--json", "as_json", is_flag=True, help="print the curves as JSON")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, help="folder for magnets.png/.json")
+@out_dir_option(required=False, help="folder for magnets.png/.json")
 def magnets_cmd(design_path: str | None, as_json: bool, out_dir: str | None) -> None:
     """Pull of one magnet pair against the face gap: magnetostatics beside the simulated scene."""
-    if out_dir:
-        Path(out_dir).mkdir(parents=True, exist_ok=True)  # a bad folder fails before any work
     rep = magnet_report(load_design(design_path))
     if out_dir:
         out = Path(out_dir)

@@ -9,6 +9,7 @@ import click
 import optuna
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from roach_design.cli.common import PORT, SECONDS, TRIAL_WORKERS, TRIALS, WORKERS, Finite, out_dir_option
 from search.report import report
 from search.study import create, dashboard, export_best, run, run_dir, status, worker
 
@@ -22,11 +23,16 @@ def study() -> None:
 @click.argument("name")
 @click.option("--spec", "spec_path", required=True, type=click.Path(dir_okay=False), help="study spec TOML")
 @click.option("--storage", default=None, help="Optuna storage URL (default: SQLite under runs/studies/NAME)")
-@click.option("--load-if-exists", is_flag=True, help="reuse an existing study of that name")
-def study_create(name, spec_path, storage, load_if_exists) -> None:
-    """Create a study from a spec."""
+@click.option("--load-if-exists", is_flag=True, help="reuse an existing study of that name (and the same spec)")
+@click.option("--replace-spec", is_flag=True, help="with --load-if-exists: take this spec although it differs")
+def study_create(name, spec_path, storage, load_if_exists, replace_spec) -> None:
+    """Create a study from a spec.
+
+    The storage URL comes from --storage, else $ROACH_DESIGN_STORAGE, else a SQLite file in
+    the run folder; what is saved there (storage.txt) never holds the password.
+    """
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    create(name, spec_path, storage, load_if_exists)
+    create(name, spec_path, storage, load_if_exists, replace_spec)
     click.echo(f"study {name}: run folder {run_dir(name)}")
 
 
@@ -64,9 +70,10 @@ def _stopped(name: str, storage: str | None) -> None:
 
 @study.command("run")
 @click.argument("name")
-@click.option("--trials", "n_trials", required=True, type=int, help="trials to run (more, on a study that has some)")
-@click.option("--workers", default=1, show_default=True, help="trial processes (1: one trial at a time on both cores)")
-@click.option("--timeout", type=float, default=None, help="stop starting trials after this many seconds")
+@click.option("--trials", "n_trials", required=True, type=TRIALS, help="trials to run (more, on a study that has some)")
+@click.option("--workers", default=1, show_default=True, type=TRIAL_WORKERS,
+              help="trial processes (1: one trial at a time on both cores)")
+@click.option("--timeout", type=SECONDS, default=None, help="stop starting trials after this many seconds")
 @click.option("--storage", default=None)
 def study_run(name, n_trials, workers, timeout, storage) -> None:
     """Run trials with a live progress display; resumes a study where it stopped."""
@@ -86,10 +93,12 @@ def study_run(name, n_trials, workers, timeout, storage) -> None:
 @study.command("worker")
 @click.argument("name")
 @click.option("--storage", default=None, help="the study's storage URL (e.g. postgresql+psycopg://...)")
-@click.option("--trials", "n_trials", type=int, default=None, help="trials for this worker (default: until stopped)")
-@click.option("--timeout", type=float, default=None)
-@click.option("--sampling-workers", default=0, show_default=True, help="sampling processes per trial (0: in-process)")
-@click.option("--heartbeat", "heartbeat_s", type=float, default=None, help="seconds between heartbeats (default 10)")
+@click.option("--trials", "n_trials", type=TRIALS, default=None, help="trials for this worker (default: until stopped)")
+@click.option("--timeout", type=SECONDS, default=None)
+@click.option("--sampling-workers", default=0, show_default=True, type=WORKERS,
+              help="sampling processes per trial (0: in-process)")
+@click.option("--heartbeat", "heartbeat_s", type=Finite(0.5, 3600.0), default=None,
+              help="seconds between heartbeats (default 10)")
 def study_worker(name, storage, n_trials, timeout, sampling_workers, heartbeat_s) -> None:
     """One worker of a distributed study: start as many as you like, on any machines."""
     try:
@@ -130,7 +139,7 @@ def study_status(name, storage, as_json) -> None:
 
 @study.command("dashboard")
 @click.argument("name")
-@click.option("--port", default=8080, show_default=True)
+@click.option("--port", default=8080, show_default=True, type=PORT)
 @click.option("--storage", default=None)
 def study_dashboard(name, port, storage) -> None:
     """optuna-dashboard on 127.0.0.1 with the trials' artifacts."""
@@ -140,7 +149,7 @@ def study_dashboard(name, port, storage) -> None:
 
 @study.command("report")
 @click.argument("name")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@out_dir_option()
 @click.option("--storage", default=None)
 def study_report(name, out_dir, storage) -> None:
     """History, importances, slices, Pareto front (PNG + HTML), success per parameter, best render."""
@@ -150,7 +159,7 @@ def study_report(name, out_dir, storage) -> None:
 
 @study.command("export-best")
 @click.argument("name")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@out_dir_option()
 @click.option("--storage", default=None)
 def study_export_best(name, out_dir, storage) -> None:
     """The best design's scene.xml, design.toml, build_sheet.md, policy and evaluation."""

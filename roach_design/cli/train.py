@@ -7,12 +7,22 @@ from pathlib import Path
 import click
 from rich.console import Console
 
-from policies.checkpoint import read_meta
+from policies.checkpoint import check, read_meta
 from policies.curriculum import load_curriculum
 from policies.finetune import FineTuneTask, fine_tune
 from policies.train import train_base
 from policies.trpo import TRPOConfig
-from roach_design.cli.common import load_design
+from roach_design.cli.common import (
+    BATCH,
+    EPISODES,
+    HORIZON,
+    ITERATIONS,
+    SEED,
+    WORKERS,
+    Finite,
+    check_writable_dir,
+    load_design,
+)
 from roach_design.core.errors import OptionError
 from roach_design.evaluation.selection import VALIDATION_EPISODES, select_stage
 from roach_design.sim.tasks import SCENARIO_STARTS
@@ -26,17 +36,20 @@ def train() -> None:
 @train.command("base")
 @click.option("--curriculum", type=click.Path(dir_okay=False), default=None, help="curriculum TOML")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
-@click.option("--seed", default=TRPOConfig.seed, show_default=True)
-@click.option("--workers", default=2, show_default=True)
-@click.option("--batch", "batch_actions", default=TRPOConfig.batch_actions, show_default=True,
+@click.option("--seed", default=TRPOConfig.seed, show_default=True, type=SEED)
+@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@click.option("--batch", "batch_actions", default=TRPOConfig.batch_actions, show_default=True, type=BATCH,
               help="actions per TRPO batch")
-@click.option("--init-log-std", default=TRPOConfig.init_log_std, show_default=True)
+@click.option("--init-log-std", default=TRPOConfig.init_log_std, show_default=True, type=Finite(-10.0, 2.0))
 @click.option("--select/--no-select", default=True, show_default=True,
               help="end by keeping the stage whose policy climbs best on validation episodes")
 def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, select) -> None:
     """Run (or resume) the curriculum; per-iteration log in OUT/log.parquet."""
     console = Console(stderr=True)
     stages = load_curriculum(curriculum)  # a bad file is refused before any work
+    check_writable_dir("--out", out_dir)
+    if (Path(out_dir) / "checkpoint.json").exists():
+        check(out_dir, "--out")  # resuming: the checkpoint there must load
 
     def show(row: dict) -> None:
         if "mean_return" not in row:
@@ -58,11 +71,13 @@ def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_s
 @train.command("select")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="a train base folder")
 @click.option("--curriculum", type=click.Path(dir_okay=False), default=None)
-@click.option("--episodes", default=VALIDATION_EPISODES, show_default=True)
-@click.option("--workers", default=2, show_default=True)
+@click.option("--episodes", default=VALIDATION_EPISODES, show_default=True, type=EPISODES)
+@click.option("--workers", default=2, show_default=True, type=WORKERS)
 def train_select_cmd(out_dir, curriculum, episodes, workers) -> None:
     """Keep the stage whose policy climbs best on validation episodes (run by train base)."""
-    res = select_stage(out_dir, load_curriculum(curriculum), episodes=episodes, workers=workers)
+    stages = load_curriculum(curriculum)
+    check(out_dir, "--out")
+    res = select_stage(out_dir, stages, episodes=episodes, workers=workers)
     for name, score in res["scores"].items():
         click.echo(f"{name:<32} {score['success_rate']:6.1%}" + ("  <- selected" if name == res["selected"] else ""))
 
@@ -70,15 +85,15 @@ def train_select_cmd(out_dir, curriculum, episodes, workers) -> None:
 @train.command("finetune")
 @click.option("--policy", "policy_dir", required=True, type=click.Path(), help="checkpoint to start from")
 @click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML")
-@click.option("--iterations", default=FineTuneTask.iterations, show_default=True)
-@click.option("--batch", "batch_actions", default=FineTuneTask.batch_actions, show_default=True,
+@click.option("--iterations", default=FineTuneTask.iterations, show_default=True, type=ITERATIONS)
+@click.option("--batch", "batch_actions", default=FineTuneTask.batch_actions, show_default=True, type=BATCH,
               help="actions per TRPO batch")
 @click.option("--scenario", default=FineTuneTask.scenario, show_default=True, type=click.Choice(list(SCENARIO_STARTS)),
               help="start of the training episodes")
-@click.option("--horizon", "horizon_s", default=FineTuneTask.horizon_s, show_default=True, type=float,
+@click.option("--horizon", "horizon_s", default=FineTuneTask.horizon_s, show_default=True, type=HORIZON,
               help="seconds per training episode")
-@click.option("--seed", default=FineTuneTask.seed, show_default=True)
-@click.option("--workers", default=2, show_default=True)
+@click.option("--seed", default=FineTuneTask.seed, show_default=True, type=SEED)
+@click.option("--workers", default=2, show_default=True, type=WORKERS)
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
 def train_finetune_cmd(policy_dir, design_path, iterations, batch_actions, scenario, horizon_s, seed, workers,
                        out_dir) -> None:
@@ -87,9 +102,10 @@ def train_finetune_cmd(policy_dir, design_path, iterations, batch_actions, scena
     With a trial's design.toml and its spec's budget and seed, this reproduces the
     trial's fine-tuned weights bit for bit.
     """
-    read_meta(policy_dir)  # a clear error before any work if this is not a checkpoint
+    check(policy_dir)  # a clear error before any work if this is not a whole checkpoint for the robots
     if Path(out_dir).resolve() == Path(policy_dir).resolve():
         raise OptionError("--out", out_dir, "a folder other than --policy (the source checkpoint is kept)")
+    check_writable_dir("--out", out_dir)
     design = load_design(design_path)
     task = FineTuneTask(iterations=iterations, batch_actions=batch_actions, scenario=scenario, horizon_s=horizon_s,
                         seed=seed)

@@ -203,15 +203,29 @@ class Design:
         return hashlib.sha256(blob).hexdigest()[:12]
 
 
-def read_toml(path: str | Path, option: str, error: type[UserError] = OptionError) -> dict[str, Any]:
-    """A TOML file's tables; a missing or malformed file is an ``error`` naming ``option``."""
+def read_text(path: str | Path, option: str, error: type[UserError] = OptionError) -> str:
+    """A UTF-8 text file; missing, unreadable or binary is an ``error`` naming ``option``."""
     p = Path(path)
     try:
-        return tomllib.loads(p.read_text())
+        return p.read_bytes().decode("utf-8")
     except FileNotFoundError:
-        raise error(option, str(p), "an existing TOML file") from None
+        raise error(option, str(p), "an existing file") from None
+    except OSError as exc:  # a folder, no permission, an I/O error
+        raise error(option, str(p), f"a readable file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise error(option, str(p), "a UTF-8 text file (this one holds binary data)") from None
+
+
+def parse_toml(text: str, option: str, where: str, error: type[UserError] = OptionError) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise error(option, str(p), f"valid TOML ({exc})") from None
+        raise error(option, where, f"valid TOML ({exc})") from None
+
+
+def read_toml(path: str | Path, option: str, error: type[UserError] = OptionError) -> dict[str, Any]:
+    """A TOML file's tables; a missing or malformed file is an ``error`` naming ``option``."""
+    return parse_toml(read_text(path, option, error), option, str(path), error)
 
 
 def _flatten(data: dict[str, Any]) -> dict[str, Any]:
@@ -236,7 +250,10 @@ def _coerce(path: str, f: dataclasses.Field, value: Any) -> Any:
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise DesignError(path, value, "a number")
-    return float(value)
+    try:
+        return float(value)
+    except OverflowError:  # an integer with hundreds of digits
+        raise DesignError(path, value, "a number within the field's bounds") from None
 
 
 FIELD_PATHS: tuple[str, ...] = tuple(

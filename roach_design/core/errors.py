@@ -6,7 +6,16 @@ is allowed, so a user can fix the input without reading a traceback.
 
 from __future__ import annotations
 
+import reprlib
 from typing import Any
+
+_REPR = reprlib.Repr()  # keyword arguments only from Python 3.12
+_REPR.maxstring, _REPR.maxother, _REPR.maxlong, _REPR.maxlist, _REPR.maxdict = 80, 80, 40, 8, 8
+
+
+def short_repr(value: Any) -> str:
+    """A value as the user wrote it, cut short: a 400-digit number or a blob stays one line."""
+    return _REPR.repr(value)
 
 
 class UserError(ValueError):
@@ -14,7 +23,7 @@ class UserError(ValueError):
 
     def __init__(self, where: str, value: Any, allowed: str) -> None:
         self.path, self.value, self.allowed = where, value, allowed
-        super().__init__(f"'{where}' = {value!r} is not allowed: {allowed}")
+        super().__init__(f"'{where}' = {short_repr(value)} is not allowed: {allowed}")
 
     def __reduce__(self) -> tuple[Any, ...]:  # crosses process pipes with its kind and fields
         return type(self), (self.path, self.value, self.allowed)

@@ -22,7 +22,7 @@ from roach_design.core.seeding import path_seed
 from roach_design.core.task import apply_obstacle, obstacle_name
 from roach_design.evaluation import plots
 from roach_design.evaluation.stats import wilson_interval
-from roach_design.sim.env import CONTROL_DT_S, Outcome
+from roach_design.sim.env import CONTROL_DT_S, Outcome, check_start
 from roach_design.sim.sampling import Actor, Path, Sampler
 from roach_design.sim.tasks import env_config_for
 
@@ -87,6 +87,7 @@ def evaluate(actor: Actor, design: Design, scenario: str = "II", episodes: int =
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise OptionError("--episodes", episodes, "an integer of at least 1")
     config = env_config_for(scenario, horizon_s, start_xy)
+    check_start(design, config)
     seeds = [path_seed(seed, i) for i in range(episodes)]
     own = sampler is None
     sampler = sampler or Sampler(design, config, n_workers=workers)

@@ -135,6 +135,28 @@ def obstacle_geometry(design: Design) -> _Geometry:
     return _Geometry("flat", math.inf, math.inf, 0.0, 0.0)
 
 
+def check_start(design: Design, config: EnvConfig) -> None:
+    """Primitive I's back-robot start: finite, behind the front robot, clear of it and inside the channel.
+
+    Called before any episode runs (and again by the env), so that overlapping robots
+    are refused rather than counted as an instant success.
+    """
+    if config.start != "I":
+        return
+    x2, y2 = config.back_start_xy_m
+    n, r, a = config.start_noise_m, design.robot, design.arena
+    for option, v in (("--start-x", x2), ("--start-y", y2)):
+        if not math.isfinite(v):
+            raise OptionError(option, v, "a finite number of metres")
+    clear = r.body_length_m + 2 * n
+    if x2 > -clear:
+        raise OptionError("--start-x", x2, f"behind the front robot and clear of it: x2 <= {-clear:.3f} m "
+                                           f"(a body length plus the start noise)")
+    room = a.channel_width_m / 2 - r.body_width_m / 2 - n
+    if a.walls and abs(y2) > room:
+        raise OptionError("--start-y", y2, f"inside the {a.channel_width_m:g} m channel: |y| <= {room:.3f}")
+
+
 class ClimbEnv:
     """Two robots, one obstacle, the paper's connection rules and rewards."""
 
@@ -377,11 +399,8 @@ class ClimbEnv:
             x2, y2 = PAPER_BACK_START_XY_M
             ix.place(d, BACK, x2 + rng.uniform(-n, n), y2 + rng.uniform(-n, n), z0, yaw=rng.uniform(-0.05, 0.05))
         elif start == "I":
+            check_start(self.design, c)
             x2, y2 = c.back_start_xy_m
-            a = self.design.arena
-            room = a.channel_width_m / 2 - self.design.robot.body_width_m / 2 - c.start_noise_m
-            if a.walls and abs(y2) > room:
-                raise OptionError("--start-y", y2, f"inside the {a.channel_width_m:g} m channel: |y| <= {room:.3f}")
             r, beta = rng.uniform(0.0, c.start_noise_m), rng.uniform(0.0, 2 * math.pi)
             yaw = (math.atan2(y2, x2) % (2 * math.pi)) - math.pi + rng.uniform(-1, 1) * c.start_yaw_noise_rad
             ix.place(d, FRONT, 0.0, 0.0, z0)

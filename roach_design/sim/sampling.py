@@ -21,6 +21,7 @@ import numpy as np
 from mjcf_builder.scene import compile_model
 from roach_design.core.design import Design
 from roach_design.core.errors import UserError
+from roach_design.core.process import die_with_parent
 from roach_design.core.seeding import path_seed
 from roach_design.sim.env import FRAME_SKIP, ClimbEnv, EnvConfig
 from roach_design.sim.obs import INDEX
@@ -131,6 +132,7 @@ class _Handler:
 
 
 def _worker(conn, design: Design, config: EnvConfig, model: mujoco.MjModel) -> None:
+    die_with_parent()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     handler = _Handler(design, config, model)
     while True:
