@@ -139,8 +139,9 @@ class Objective:
             reason = (f"stopped the study: {type(exc).__name__}: {exc}" if not isinstance(exc, UserError)
                       else f"stopped the study: {exc}")
             self._fail(trial, row, reason, timings, t0)
-            raise StudyError(f"trial {trial.number}", type(exc).__name__,
-                             f"a trial that can run ({reason}); fix it, then 'study run' again") from None
+            raise StudyError("study run", f"trial {trial.number}: {reason}",
+                             "trials that fail only for their design's sake; this error is not the design's, so "
+                             "the study stopped (fix it, then 'study run' again)") from None
 
     def _fail(self, trial: optuna.Trial, row: dict[str, Any], reason: str, timings: dict[str, float],
               t0: float) -> None:

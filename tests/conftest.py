@@ -50,9 +50,29 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+PG_SECRET = "Hunter2-roach-secret"  # the password test_secrets looks for in every file a study writes
+
+
 @pytest.fixture(scope="session")
-def postgres_url(tmp_path_factory):
-    """A private PostgreSQL server (Debian's package) on 127.0.0.1 for the session."""
+def postgres_password_url(postgres_server):
+    """A role that must give its password (scram-sha-256), owner of its own database."""
+
+    run, port = postgres_server
+    run(["psql", "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", "-d", "roach", "-c",
+         f"CREATE ROLE secretive LOGIN PASSWORD '{PG_SECRET}'"])
+    run(["createdb", "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", "-O", "secretive", "roach_secret"])
+    return f"postgresql+psycopg://secretive:{PG_SECRET}@127.0.0.1:{port}/roach_secret"
+
+
+@pytest.fixture(scope="session")
+def postgres_url(postgres_server):
+    return f"postgresql+psycopg://postgres@127.0.0.1:{postgres_server[1]}/roach"
+
+
+@pytest.fixture(scope="session")
+def postgres_server(tmp_path_factory):
+    """A private PostgreSQL server (Debian's package) on 127.0.0.1 for the session: trust
+    for the postgres user, a password for the role 'secretive'."""
     import glob
     import os
     import shutil
@@ -80,6 +100,9 @@ def postgres_url(tmp_path_factory):
     try:
         subprocess.run([*prefix, f"{bindir}/initdb", "-D", str(data), "-U", "postgres", "--auth=trust", "-E", "UTF8"],
                        check=True, capture_output=True)
+        hba = data / "pg_hba.conf"
+        rules = "host all secretive 127.0.0.1/32 scram-sha-256\n" + hba.read_text()
+        subprocess.run([*prefix, "sh", "-c", f"cat > {hba}"], input=rules.encode(), check=True)
         subprocess.run([*prefix, f"{bindir}/pg_ctl", "-D", str(data), "-l", str(log), "-w", "-o",
                         f"-p {port} -k {sock} -c listen_addresses=127.0.0.1 -c max_connections=100", "start"],
                        check=True, capture_output=True, timeout=60)
@@ -88,6 +111,10 @@ def postgres_url(tmp_path_factory):
     except (subprocess.CalledProcessError, subprocess.TimeoutExpired) as exc:
         detail = getattr(exc, "stderr", b"") or b""
         pytest.skip(f"could not start a local PostgreSQL server: {detail.decode(errors='replace')[:300]}")
-    yield f"postgresql+psycopg://postgres@127.0.0.1:{port}/roach"
+    def run(cmd: list[str]) -> None:
+        subprocess.run([*prefix, f"{bindir}/{cmd[0]}" if os.path.exists(f"{bindir}/{cmd[0]}") else cmd[0], *cmd[1:]],
+                       check=True, capture_output=True)
+
+    yield run, port
     subprocess.run([*prefix, f"{bindir}/pg_ctl", "-D", str(data), "-m", "fast", "stop"], capture_output=True)
     shutil.rmtree(root, ignore_errors=True)

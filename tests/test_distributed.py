@@ -100,15 +100,22 @@ def test_a_killed_worker_trial_is_failed_and_retried(backend, request, tmp_path,
     victim.send_signal(signal.SIGKILL)  # a lost machine: no chance to clean up
     victim.wait(timeout=30)
     time.sleep(4)  # past the grace period (3 heartbeats)
-    rescuer = _worker(name, url, 2, env, heartbeat=1)
-    out, err = rescuer.communicate(timeout=600)
-    assert rescuer.returncode == 0, err
+    # 'study run' notices it (heartbeat callback and its own re-queue of stopped trials): one retry,
+    # and the run after that does not retry it again
+    for trials in (2, 1):
+        rescuer = subprocess.run([sys.executable, "-m", "roach_design.cli", "study", "run", name, "--trials",
+                                  str(trials), "--storage", url], env={**env, "ROACH_DESIGN_HEARTBEAT_S": "1"},
+                                 capture_output=True, text=True, timeout=600)
+        assert rescuer.returncode == 0, rescuer.stderr
     st = optuna.load_study(study_name=name, storage=storage)
     killed = st.trials[running.number]
     assert killed.state == optuna.trial.TrialState.FAIL
-    retries = [t for t in st.trials if t.system_attrs.get("failed_trial") == running.number]
+    retries = [t for t in st.trials if studies.retry_of(t) == running.number]
     assert len(retries) == 1 and retries[0].state == optuna.trial.TrialState.COMPLETE
     assert retries[0].params == killed.params
+    assert not any(studies.retry_of(t) == retries[0].number for t in st.trials)
+    reason = next(f["reason"] for f in studies.status(name, url)["failures"] if f["trial"] == running.number)
+    assert "stopped without finishing" in reason and f"retried as trial {retries[0].number}" in reason
     assert not any(t.state == optuna.trial.TrialState.RUNNING for t in st.trials)
     trials, episodes = _rows(name)
     complete = {t.number for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE}
@@ -123,3 +130,86 @@ def test_unreachable_postgres_names_the_url_without_its_password(tmp_path, env) 
                           str(_spec(tmp_path)), "--storage", url], capture_output=True, text=True, env=env)
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert "hunter2" not in res.stderr and "roach:***@127.0.0.1:1/roach" in res.stderr
+
+
+def test_the_storage_password_never_reaches_a_file_or_the_terminal(postgres_password_url, tmp_path, env) -> None:
+    from conftest import PG_SECRET
+
+    url = postgres_password_url
+    spec = _spec(tmp_path)
+    cli = [sys.executable, "-m", "roach_design.cli", "study"]
+    seen = []
+    for args in (["create", "pw", "--spec", str(spec), "--storage", url],
+                 ["run", "pw", "--trials", "1", "--storage", url],
+                 ["status", "pw", "--storage", url], ["status", "pw", "--json", "--storage", url],
+                 ["report", "pw", "--out", str(tmp_path / "report"), "--storage", url],
+                 ["export-best", "pw", "--out", str(tmp_path / "best"), "--storage", url]):
+        res = subprocess.run(cli + args, capture_output=True, text=True, env=env, timeout=600)
+        assert res.returncode == 0, res.stderr
+        seen.append(res.stdout + res.stderr)
+    wrong = url.replace(PG_SECRET, PG_SECRET[::-1])  # refused login: the error names the URL, not the password
+    res = subprocess.run(cli + ["status", "pw", "--storage", wrong], capture_output=True, text=True, env=env)
+    assert res.returncode == 2 and "secretive:***@" in res.stderr
+    seen.append(res.stdout + res.stderr)
+    assert not any(PG_SECRET in s or PG_SECRET[::-1] in s for s in seen)
+    for root in (tmp_path / "runs", tmp_path / "report", tmp_path / "best"):
+        files = [p for p in root.rglob("*") if p.is_file()]
+        assert files
+        for p in files:
+            assert PG_SECRET.encode() not in p.read_bytes(), p
+    pointer = tmp_path / "runs" / "studies" / "pw" / "storage.txt"
+    assert pointer.stat().st_mode & 0o777 == 0o600
+    assert pointer.read_text().strip() == url.replace(f":{PG_SECRET}", "")
+    # without --storage: the password from the environment (ROACH_DESIGN_STORAGE, or libpq's PGPASSWORD)
+    for extra in ({"ROACH_DESIGN_STORAGE": url}, {"PGPASSWORD": PG_SECRET}):
+        res = subprocess.run(cli + ["status", "pw"], capture_output=True, text=True, env={**env, **extra})
+        assert res.returncode == 0 and "1 trials" in res.stdout and PG_SECRET not in res.stdout + res.stderr, res.stderr
+    res = subprocess.run(cli + ["status", "pw"], capture_output=True, text=True, env=env)
+    assert res.returncode == 2 and "Traceback" not in res.stderr and PG_SECRET not in res.stderr
+
+
+def _children(pid: int) -> set[int]:
+    """Every live descendant of ``pid`` (from /proc), zombies left out."""
+    kids, frontier = set(), {pid}
+    while frontier:
+        found = set()
+        for d in os.listdir("/proc"):
+            if not d.isdigit():
+                continue
+            try:
+                stat = open(f"/proc/{d}/stat").read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(stat[1]) in frontier and stat[0] != "Z":
+                found.add(int(d))
+        kids |= found
+        frontier = found
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_workers_die_with_their_parent(tmp_path, env) -> None:
+    studies.create("orphans", _spec(tmp_path, horizon=6.0, episodes=12))
+    parent = subprocess.Popen([sys.executable, "-m", "roach_design.cli", "study", "run", "orphans", "--trials", "4",
+                               "--workers", "2"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    storage = make_storage(studies.default_storage("orphans"))
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        st = optuna.load_study(study_name="orphans", storage=storage)
+        if sum(t.state == optuna.trial.TrialState.RUNNING for t in st.trials) == 2:
+            break
+        time.sleep(0.3)
+    kids = _children(parent.pid)
+    assert len(kids) >= 2
+    parent.send_signal(signal.SIGKILL)
+    parent.wait(timeout=30)
+    deadline = time.time() + 10
+    while time.time() < deadline and any(_alive(k) for k in kids):
+        time.sleep(0.2)
+    assert not any(_alive(k) for k in kids), "workers outlived the killed 'study run'"

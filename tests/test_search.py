@@ -93,6 +93,11 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
     trials = ds.dataset(root / "trials", format="parquet").to_table().to_pandas()
     assert sorted(trials["trial"]) == list(range(6))  # one row a trial, none twice
     assert set(trials.loc[trials["state"] == "FAIL", "trial"]) == {t.number for t in failed}
+    fail_rows = trials[trials["state"] == "FAIL"]  # the refused values are kept beside the reason
+    for t in failed:
+        row = fail_rows[fail_rows["trial"] == t.number].iloc[0]
+        assert "lateral_offset_m" in row["fail_reason"]
+        assert all(row[k] == v for k, v in t.params.items())
     done = trials[trials["state"] == "COMPLETE"]
     assert done["success_rate"].between(0, 1).all() and (done["ci_low"] <= done["ci_high"]).all()
     assert done["robot.k_rel"].eq(9.74).all()
@@ -159,3 +164,46 @@ def test_train_finetune_reproduces_a_trials_weights_bit_for_bit(tiny_study, tmp_
     same = subprocess.run([sys.executable, "-m", "roach_design.cli", "train", "finetune", "--policy", str(out),
                            "--out", str(out)], capture_output=True, text=True)
     assert same.returncode == 2 and "--out" in same.stderr and "Traceback" not in same.stderr
+
+
+def test_an_error_that_is_not_the_designs_stops_the_study_with_its_reason(tiny_study, monkeypatch) -> None:
+    from search import objective
+
+    studies.create("broken", tiny_study)
+
+    def disk_full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(objective, "fine_tune", disk_full)
+    with pytest.raises(StudyError, match="No space left on device"):
+        studies.run("broken", 5, sampling_workers=0)
+    st, _ = studies.load("broken")
+    stopped = [t for t in st.trials if "stopped the study" in t.user_attrs.get("fail_reason", "")]
+    assert len(stopped) == 1 and stopped[0].number == len(st.trials) - 1  # stopped there, not 5 FAILs
+    reasons = {f["trial"]: f["reason"] for f in studies.status("broken")["failures"]}
+    assert "No space left" in reasons[stopped[0].number]
+    monkeypatch.undo()
+    monkeypatch.setenv(studies.RUNS_ENV, str(studies.runs_root().parent))
+    studies._requeue_interrupted(st)  # a trial with a reason is not retried on every run
+    assert len(st.get_trials(states=(optuna.trial.TrialState.WAITING,))) == 0
+
+
+def test_a_truncated_base_policy_stops_run_before_any_trial(tiny_study, tmp_path) -> None:
+    studies.create("trunc", tiny_study)
+    w = tmp_path / "base" / "weights.npz"
+    w.write_bytes(w.read_bytes()[:100])
+    with pytest.raises(StudyError, match="study.base_policy"):
+        studies.run("trunc", 2, sampling_workers=0)
+    assert studies.load("trunc")[0].trials == []
+
+
+def test_export_best_refuses_when_the_policy_is_gone(tiny_study, tmp_path) -> None:
+    import shutil
+
+    studies.create("gone", tiny_study)
+    st = studies.run("gone", 2, sampling_workers=0)
+    best = max((t for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE), key=lambda t: t.values[0])
+    shutil.rmtree(studies.run_dir("gone") / "trials" / f"{best.number:06d}")
+    with pytest.raises(StudyError, match="policy"):
+        studies.export_best("gone", tmp_path / "best")
+    assert not (tmp_path / "best").exists()

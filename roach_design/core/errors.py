@@ -10,7 +10,7 @@ import reprlib
 from typing import Any
 
 _REPR = reprlib.Repr()  # keyword arguments only from Python 3.12
-_REPR.maxstring, _REPR.maxother, _REPR.maxlong, _REPR.maxlist, _REPR.maxdict = 80, 80, 40, 8, 8
+_REPR.maxstring, _REPR.maxother, _REPR.maxlong, _REPR.maxlist, _REPR.maxdict = 300, 300, 40, 8, 8
 
 
 def short_repr(value: Any) -> str:

@@ -1,0 +1,265 @@
+"""Every broken input a user can hand a command is refused before any work: exit 2, one line.
+
+The corpus below is the suite's own collection of broken files (garbage bytes, empty,
+huge numbers, wrong types, truncated archives) and bad options. Each is fed through
+every command that reads it, in-process, with the simulator made to fail loudly if it
+is ever started: a case passes only if the command stops with exit code 2 and an error
+message before any episode runs. A few cases also run as real processes, to check what
+reaches the terminal.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from policies import checkpoint
+from policies.trpo import TRPO
+from roach_design.cli import main
+from roach_design.sim import env as env_module
+from roach_design.sim import sampling
+from roach_design.sim.env import ACT_DIM, OBS_DIM
+
+GARBAGE = bytes(range(256)) * 8
+HUGE = "1" + "0" * 400
+
+DESIGNS = {
+    "garbage": GARBAGE,
+    "not-toml": b"[magnets\ncover_m = 0.001\n",
+    "huge-int": f"[magnets]\ncover_m = {HUGE}\n".encode(),
+    "string-number": b'[magnets]\ncover_m = "0.001"\n',
+    "nan": b"[magnets]\ncover_m = nan\n",
+    "inf": b"[magnets]\ncover_m = inf\n",
+    "list": b"[magnets]\ncover_m = [1, 2]\n",
+    "bad-choice": b"[magnets]\ngrade = 42\n",
+    "quoted-bool": b'[arena]\nwalls = "false"\n',
+    "unknown-table": b"[nosuch]\nx = 1\n",
+    "out-of-range": b"[arena]\nchannel_width_m = 0.03\n",
+}
+
+SPEC_OK = """
+[study]
+base_policy = "{base}"
+[budget]
+finetune_iterations = 1
+finetune_batch_actions = 60
+eval_episodes = 2
+[space]
+"magnets.cover_m" = {{ low = 0.0005, high = 0.003 }}
+"""
+
+SPEC_BROKEN = {
+    "garbage": GARBAGE,
+    "empty": b"",
+    "no-space": b"[budget]\neval_episodes = 4\n",
+    "huge-int": SPEC_OK.replace("eval_episodes = 2", f"eval_episodes = {HUGE}").encode(),
+    "huge-budget": SPEC_OK.replace("eval_episodes = 2", "eval_episodes = 1000000000000").encode(),
+    "huge-batch": SPEC_OK.replace("finetune_batch_actions = 60", "finetune_batch_actions = 1000000000000").encode(),
+    "float-count": SPEC_OK.replace("eval_episodes = 2", "eval_episodes = 2.5").encode(),
+    "empty-choices": SPEC_OK.replace("{{ low = 0.0005, high = 0.003 }}", "{{ choices = [] }}").encode(),
+    "step-zero": SPEC_OK.replace("high = 0.003 }}", "high = 0.003, step = 0 }}").encode(),
+    "quoted-log": SPEC_OK.replace("high = 0.003 }}", 'high = 0.003, log = "false" }}').encode(),
+    "string-bound": SPEC_OK.replace("low = 0.0005", 'low = "a"').encode(),
+    "low-above-high": SPEC_OK.replace("low = 0.0005", "low = 0.0029").replace("high = 0.003", "high = 0.001").encode(),
+    "string-startup": (SPEC_OK + '[sampler]\nn_startup_trials = "5"\n').encode(),
+    "string-seed": SPEC_OK.replace("[study]", '[study]\nseed = "0"').encode(),
+    "negative-seed": SPEC_OK.replace("[study]", "[study]\nseed = -1").encode(),
+    "bool-horizon": (SPEC_OK + "[task]\nhorizon_s = true\n").encode(),
+    "inf-horizon": (SPEC_OK + "[task]\nhorizon_s = inf\n").encode(),
+    "table-not-table": b"study = 5\n[space]\n\"magnets.cover_m\" = { low = 0.0005, high = 0.003 }\n",
+    "unknown-key": (SPEC_OK + "[budget2]\nx = 1\n").encode(),
+}
+
+CURRICULA = {
+    "garbage": GARBAGE,
+    "empty": b"",
+    "huge-int": f'[[stage]]\nname = "a"\nmax_iterations = {HUGE}\n'.encode(),
+    "string-int": b'[[stage]]\nname = "a"\nhorizon_actions = "100"\n',
+    "negative": b'[[stage]]\nname = "a"\nmax_iterations = -1\n',
+    "no-name": b"[[stage]]\nreward = \"r4\"\n",
+    "bad-kind": b'[[stage]]\nname = "a"\nkind = "x"\n',
+    "quoted-bool": b'[[stage]]\nname = "a"\nwalls = "yes"\n',
+    "string-not-list": b'[[stage]]\nname = "a"\nimitation_obstacles = "step:0.05"\n',
+    "stage-not-table": b"stage = 5\n",
+    "nan-weight": b'[[stage]]\nname = "a"\nheight_weight = nan\n',
+}
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Starting the simulator at all fails the case: validation must come first."""
+    def refuse(*a, **k):
+        raise AssertionError("work started before the input was checked")
+
+    monkeypatch.setattr(sampling.Sampler, "__init__", refuse)
+    monkeypatch.setattr(env_module.ClimbEnv, "__init__", refuse)
+
+
+@pytest.fixture
+def base(tmp_path):
+    torch.manual_seed(0)
+    return checkpoint.save(TRPO(OBS_DIM, ACT_DIM), tmp_path / "base")
+
+
+def _broken_checkpoints(tmp_path, base) -> dict[str, str]:
+    out = {}
+    real = (base / checkpoint.WEIGHTS).read_bytes()
+    meta = (base / checkpoint.META).read_text()
+    cases = {
+        "zero-byte-npz": (b"", meta), "garbage-npz": (GARBAGE, meta), "truncated-npz": (real[: len(real) // 2], meta),
+        "garbage-json": (real, GARBAGE), "list-json": (real, b"[]"),
+        "missing-trpo": (real, json.dumps({**json.loads(meta), "trpo": None})),
+        "string-dims": (real, json.dumps({**json.loads(meta), "obs_dim": "29"})),
+    }
+    for name, (weights, meta_text) in cases.items():
+        d = tmp_path / "ck" / name
+        d.mkdir(parents=True)
+        (d / checkpoint.WEIGHTS).write_bytes(weights)
+        meta_path = d / checkpoint.META
+        meta_path.write_bytes(meta_text) if isinstance(meta_text, bytes) else meta_path.write_text(meta_text)
+        out[name] = str(d)
+    other = checkpoint.save(TRPO(5, 2), tmp_path / "ck" / "other-sizes")  # a whole checkpoint, for another task
+    out["other-sizes"] = str(other)
+    mixed = tmp_path / "ck" / "weights-of-another-size"
+    mixed.mkdir()
+    (mixed / checkpoint.WEIGHTS).write_bytes((other / checkpoint.WEIGHTS).read_bytes())
+    (mixed / checkpoint.META).write_text(meta)
+    out["weights-of-another-size"] = str(mixed)
+    return out
+
+
+def _refused(args: list[str]) -> None:
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 2, f"{args}: exit {res.exit_code}\n{res.output}\n{res.exception!r}"
+    assert isinstance(res.exception, SystemExit), f"{args}: {res.exception!r}"
+    assert "error" in res.output.lower(), f"{args}: {res.output}"
+    assert "Traceback" not in res.output
+
+
+def test_every_broken_design_file_is_refused_by_every_command(tmp_path, base, no_work) -> None:
+    for name, blob in DESIGNS.items():
+        f = tmp_path / f"design-{name}.toml"
+        f.write_bytes(blob)
+        out = str(tmp_path / "out" / name)
+        for args in (["design", "--design", f], ["export-mjcf", "--design", f, "--out", out],
+                     ["magnets", "--design", f],
+                     ["evaluate", "--controller", "scripted", "--design", f, "--episodes", "1"],
+                     ["render", "--controller", "scripted", "--design", f, "--out", f"{out}.png"],
+                     ["train", "finetune", "--policy", str(base), "--design", f, "--out", out]):
+            _refused([str(a) for a in args])
+    _refused(["design", "--design", str(tmp_path)])  # a folder, not a file
+    assert not (tmp_path / "out").exists()  # nothing was written for a refused input
+
+
+def test_every_broken_spec_is_refused(tmp_path, base, no_work, monkeypatch) -> None:
+    monkeypatch.setenv("ROACH_DESIGN_RUNS", str(tmp_path / "runs"))
+    for name, blob in SPEC_BROKEN.items():
+        f = tmp_path / f"spec-{name}.toml"
+        f.write_bytes(blob.replace(b"{base}", str(base).encode()) if b"{base}" in blob else blob)
+        _refused(["study", "create", f"s-{name}", "--spec", str(f)])
+        _refused(["bench", "trial", "--spec", str(f)])
+
+
+def test_every_broken_curriculum_is_refused(tmp_path, no_work) -> None:
+    for name, blob in CURRICULA.items():
+        f = tmp_path / f"cur-{name}.toml"
+        f.write_bytes(blob)
+        _refused(["train", "base", "--curriculum", str(f), "--out", str(tmp_path / "t")])
+        _refused(["train", "select", "--curriculum", str(f), "--out", str(tmp_path / "t")])
+
+
+def test_every_broken_checkpoint_is_refused(tmp_path, base, no_work, monkeypatch) -> None:
+    monkeypatch.setenv("ROACH_DESIGN_RUNS", str(tmp_path / "runs"))
+    for name, ck in _broken_checkpoints(tmp_path, base).items():
+        _refused(["evaluate", "--policy", ck, "--episodes", "1"])
+        _refused(["render", "--policy", ck, "--out", str(tmp_path / "r.png")])
+        _refused(["train", "finetune", "--policy", ck, "--out", str(tmp_path / "ft")])
+        _refused(["train", "select", "--out", ck])
+        spec = tmp_path / f"spec-{name}.toml"
+        spec.write_text(SPEC_OK.format(base=ck))
+        _refused(["study", "create", f"ck-{name}", "--spec", str(spec)])
+
+
+def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkeypatch) -> None:
+    monkeypatch.setenv("ROACH_DESIGN_RUNS", str(tmp_path / "runs"))
+    a_file = tmp_path / "a-file"
+    a_file.write_text("x")
+    ev = ["evaluate", "--controller", "scripted"]
+    for extra in (["--horizon", "inf"], ["--horizon", "nan"], ["--horizon", "-1"], ["--horizon", "1e9"],
+                  ["--seed", "-1"], ["--seed", "1" + "0" * 30], ["--episodes", "0"], ["--episodes", "1000000000000"],
+                  ["--workers", "-1"], ["--start-x", "nan"], ["--scenario", "I", "--start-x", "0", "--start-y", "0"],
+                  ["--scenario", "I", "--start-x", "-0.05"], ["--scenario", "I", "--start-y", "0.5"],
+                  ["--scenario", "V"], ["--obstacle", "stair:3"],
+                  ["--out", str(a_file / "sub")], ["--out", "/proc/no-such-place/out"]):
+        _refused(ev + extra)
+    ft = ["train", "finetune", "--policy", str(base)]
+    for extra in (["--batch", "0", "--out", str(tmp_path / "f")], ["--iterations", "-1", "--out", str(tmp_path / "f")],
+                  ["--out", str(base)], ["--out", str(a_file)], ["--horizon", "inf", "--out", str(tmp_path / "f")]):
+        _refused(ft + extra)
+    for extra in (["--out", str(tmp_path / "x.txt")], ["--out", str(tmp_path)], ["--width", "0", "--out", "x.png"]):
+        _refused(["render", "--controller", "scripted"] + extra)
+    _refused(["train", "base", "--out", str(a_file)])
+    _refused(["train", "base", "--batch", "0", "--out", str(tmp_path / "b")])
+    # study commands: bad counts, ports, a study that does not exist
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC_OK.format(base=base))
+    CliRunner().invoke(main, ["study", "create", "ok", "--spec", str(spec)], catch_exceptions=False)
+    for args in (["study", "run", "ok", "--trials", "0"], ["study", "run", "ok", "--trials", "1", "--workers", "0"],
+                 ["study", "run", "ok", "--trials", "1", "--timeout", "nan"],
+                 ["study", "dashboard", "ok", "--port", "0"], ["study", "dashboard", "ok", "--port", "70000"],
+                 ["study", "status", "no-such-study"], ["study", "status", "bad name!"],
+                 ["study", "export-best", "ok", "--out", str(a_file)],
+                 ["study", "create", "ok", "--spec", str(spec)]):  # exists, no --load-if-exists
+        _refused(args)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        _refused(["study", "dashboard", "ok", "--port", str(busy.getsockname()[1])])
+
+
+def test_a_deleted_study_database_is_an_error_not_a_new_study(tmp_path, base, monkeypatch) -> None:
+    monkeypatch.setenv("ROACH_DESIGN_RUNS", str(tmp_path / "runs"))
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC_OK.format(base=base))
+    CliRunner().invoke(main, ["study", "create", "gone", "--spec", str(spec)], catch_exceptions=False)
+    db = tmp_path / "runs" / "studies" / "gone" / "study.db"
+    assert db.is_file()
+    db.unlink()
+    res = CliRunner().invoke(main, ["study", "status", "gone"])
+    assert res.exit_code == 2 and "missing" in res.output and not db.exists()
+
+
+def test_load_if_exists_with_another_spec_is_refused_with_a_diff(tmp_path, base, monkeypatch) -> None:
+    monkeypatch.setenv("ROACH_DESIGN_RUNS", str(tmp_path / "runs"))
+    first, second, third = (tmp_path / f"{n}.toml" for n in ("a", "b", "c"))
+    first.write_text(SPEC_OK.format(base=base))
+    second.write_text(SPEC_OK.format(base=base).replace("eval_episodes = 2", "eval_episodes = 3"))
+    third.write_text(SPEC_OK.format(base=base).replace("high = 0.003", "high = 0.002"))
+    run = CliRunner().invoke
+    assert run(main, ["study", "create", "s", "--spec", str(first)]).exit_code == 0
+    assert run(main, ["study", "create", "s", "--spec", str(first), "--load-if-exists"]).exit_code == 0  # same spec
+    res = run(main, ["study", "create", "s", "--spec", str(second), "--load-if-exists"])
+    assert res.exit_code == 2 and "budget.eval_episodes: 2 -> 3" in res.output and "--replace-spec" in res.output
+    res = run(main, ["study", "create", "s", "--spec", str(second), "--load-if-exists", "--replace-spec"])
+    assert res.exit_code == 0
+    from search.study import load
+
+    assert load("s")[1].eval_episodes == 3
+
+
+def test_broken_inputs_reach_the_terminal_as_one_line(tmp_path, base) -> None:
+    """Real processes: what the user sees (click's 'Aborted!' on a zero-byte archive, once)."""
+    ck = _broken_checkpoints(tmp_path, base)["zero-byte-npz"]
+    garbage = tmp_path / "g.toml"
+    garbage.write_bytes(GARBAGE)
+    for args in (["evaluate", "--policy", ck, "--episodes", "1"], ["design", "--design", str(garbage)]):
+        res = subprocess.run([sys.executable, "-m", "roach_design.cli", *args], capture_output=True, text=True)
+        assert res.returncode == 2, res.stderr
+        assert "Traceback" not in res.stderr and "Aborted" not in res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1 and "is not allowed" in res.stderr
