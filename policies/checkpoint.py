@@ -47,7 +47,8 @@ def save(algo: TRPO, directory: str | Path, meta: dict[str, Any] | None = None) 
     np.savez(tmp, **arrays)
     # what the weights are (format, sizes, iteration, config) always comes from the trainer
     info = {**(meta or {}), "format": FORMAT, "obs_dim": algo.policy.obs_dim, "act_dim": algo.policy.act_dim,
-            "iteration": algo.iteration, "trpo": algo.config.to_dict()}
+            "iteration": algo.iteration, "trpo": algo.config.to_dict(), "norm_frozen": algo.norm_frozen,
+            "critic_trained": algo.critic_trained}
     tmp_meta = d / (META + ".tmp")
     tmp_meta.write_text(json.dumps(info, indent=2) + "\n")
     os.replace(tmp, d / WEIGHTS)
@@ -97,8 +98,9 @@ def load(directory: str | Path, config: TRPOConfig | None = None, option: str = 
     if dims is not None and (meta["obs_dim"], meta["act_dim"]) != tuple(dims):
         raise CheckpointError(option, str(d), f"a policy for {dims[0]} observations and {dims[1]} actions "
                                               f"(this one has {meta['obs_dim']} and {meta['act_dim']})")
-    try:
-        cfg = config or TRPOConfig(**meta["trpo"])
+    try:  # settings written by an older version take today's defaults for fields they lack
+        known = set(TRPOConfig.__dataclass_fields__)
+        cfg = config or TRPOConfig(**{k: v for k, v in meta["trpo"].items() if k in known})
     except (TypeError, ValueError) as exc:
         raise CheckpointError(option, str(d / META), f"the trainer settings of this version ({exc})") from None
     algo = TRPO(meta["obs_dim"], meta["act_dim"], cfg)
@@ -122,6 +124,8 @@ def load(directory: str | Path, config: TRPOConfig | None = None, option: str = 
         raise CheckpointError(option, str(d / WEIGHTS),
                               f"weights that match {META} ({type(exc).__name__}: {str(exc)[:200]})") from None
     algo.iteration = int(meta["iteration"])
+    algo.norm_frozen = bool(meta.get("norm_frozen", False))
+    algo.critic_trained = bool(meta.get("critic_trained", False))
     return algo, meta
 
 

@@ -13,6 +13,7 @@ from roach_design.core.limits import MAX_EPISODES, MAX_HORIZON_S, MAX_ITERATIONS
 from roach_design.sim.env import CONTROL_DT_S, EnvConfig, RewardWeights
 
 DEFAULT_CURRICULUM = Path(__file__).with_name("curriculum.toml")
+PAPER_CURRICULUM = Path(__file__).with_name("curriculum-paper.toml")  # the paper's stages, from scratch
 
 
 @dataclass(frozen=True)

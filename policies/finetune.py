@@ -8,10 +8,13 @@ from the scenario's start, for a few TRPO iterations.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
+
+import torch
 
 from policies import checkpoint
 from policies.curriculum import final_stage
@@ -36,12 +39,18 @@ class FineTuneTask:
     horizon_s: float = 30.0
     seed: int = 0
     curriculum: str | None = None  # None: the shipped policies/curriculum.toml
+    # Exploration noise the base policy survives: at the clone's std 0.37 its sampled climbs
+    # succeed in 33-48% against the mean action's ~70%, so a batch would teach from a far
+    # worse climber than the one evaluated. The fine-tune starts at most this noisy.
+    exploration_std: float = 0.2
 
     def __post_init__(self) -> None:
         for name, value, lo in (("iterations", self.iterations, 0), ("batch_actions", self.batch_actions, 1),
                                 ("seed", self.seed, 0)):
             if isinstance(value, bool) or not isinstance(value, int) or value < lo:
                 raise OptionError(name, value, f"an integer of at least {lo}")
+        if not (isinstance(self.exploration_std, (int, float)) and 0 < self.exploration_std <= 1):
+            raise OptionError("exploration_std", self.exploration_std, "a number above 0 and at most 1")
         self.env_config()  # scenario and horizon
 
     def env_config(self) -> EnvConfig:
@@ -59,8 +68,14 @@ def fine_tune(policy_dir: str | Path, design: Design, task: FineTuneTask, out_di
     stats)`` is called after every iteration, so a pruner can stop a bad design early.
     """
     algo, _ = checkpoint.load(policy_dir)
-    algo.config = TRPOConfig(**{**algo.config.to_dict(), "seed": task.seed, "batch_actions": task.batch_actions})
+    # the base's own settings, but today's critic fitting, this task's seed and budget
+    algo.config = TRPOConfig(**{**algo.config.to_dict(), "seed": task.seed, "batch_actions": task.batch_actions,
+                                "value_epochs": TRPOConfig.value_epochs,
+                                "critic_warmup_epochs": TRPOConfig.critic_warmup_epochs})
     algo.iteration = 0
+    algo.norm_frozen = True  # the normaliser the base policy was trained with, unchanged
+    with torch.no_grad():
+        algo.policy.log_std.clamp_(max=math.log(task.exploration_std))
     own = sampler is None
     sampler = sampler or Sampler(design, task.env_config(), n_workers=workers)
     log = []

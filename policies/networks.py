@@ -12,6 +12,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from roach_design.core.seeding import ACTOR_STREAM, stream_rng
+
 HIDDEN = (64, 64)
 
 
@@ -76,12 +78,24 @@ class GaussianMLPPolicy(nn.Module):
 
 
 class ValueNet(nn.Module):
+    """V(s) = scale * MLP(s) + offset; scale and offset are set once from the first returns
+    seen, so the MLP fits targets of order 1 (returns here run to hundreds)."""
+
     def __init__(self, obs_dim: int) -> None:
         super().__init__()
         self.net = mlp([obs_dim, *HIDDEN, 1])
+        self.register_buffer("out_scale", torch.ones(()))
+        self.register_buffer("out_offset", torch.zeros(()))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs).squeeze(-1)
+        return self.net(obs).squeeze(-1) * self.out_scale + self.out_offset
+
+    def load_state_dict(self, state, strict: bool = True, assign: bool = False):  # type: ignore[override]
+        """Checkpoints written before the output scale existed load with scale 1, offset 0."""
+        state = dict(state)
+        state.setdefault("out_scale", torch.ones(()))
+        state.setdefault("out_offset", torch.zeros(()))
+        return super().load_state_dict(state, strict=strict, assign=assign)
 
 
 @dataclass
@@ -105,7 +119,7 @@ class PolicySnapshot:
                    deterministic)
 
     def start_path(self, seed: int) -> None:
-        self._rng = np.random.default_rng(seed)
+        self._rng = stream_rng(seed, ACTOR_STREAM)
 
     def mean(self, obs: np.ndarray) -> np.ndarray:
         h = np.clip((np.asarray(obs, np.float32) - self.obs_mean) / self.obs_std, -self.clip, self.clip)

@@ -17,7 +17,7 @@ from policies import checkpoint
 from policies.curriculum import Stage, load_curriculum
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.design import Design
-from roach_design.core.seeding import path_seed
+from roach_design.core.seeding import ACTOR_STREAM, path_seed, stream_rng
 from roach_design.core.task import apply_obstacle
 from roach_design.sim.env import ACT_DIM
 from roach_design.sim.obs import OBS_DIM
@@ -29,13 +29,14 @@ LOG_SCHEMA = pa.schema([
     ("iteration", pa.int64()), ("stage", pa.string()), ("stage_index", pa.int32()),
     ("stage_iteration", pa.int32()), ("mean_return", pa.float64()), ("success_estimate", pa.float64()),
     ("kl", pa.float64()), ("accepted", pa.float64()), ("log_std_mean", pa.float64()),
+    ("explained_variance", pa.float64()),
     ("sample_s", pa.float64()), ("update_s", pa.float64()), ("wall_s", pa.float64()),
     ("actions", pa.int64()), ("paths", pa.int64()),
 ])
 
 
 def _write_log(rows: list[dict[str, Any]], out: Path) -> None:
-    table = pa.Table.from_pylist([{k: r[k] for k in LOG_SCHEMA.names} for r in rows], schema=LOG_SCHEMA)
+    table = pa.Table.from_pylist([{k: r.get(k) for k in LOG_SCHEMA.names} for r in rows], schema=LOG_SCHEMA)
     tmp = out / (LOG + ".tmp")
     pq.write_table(table, tmp)
     os.replace(tmp, out / LOG)
@@ -63,6 +64,8 @@ def imitate(algo: TRPO, stage: Stage, design: Design, sampler: Sampler, seed: in
     clean = ScriptedClimber()
     labels = np.stack([clean.act(o) for o in obs]).astype(np.float32)
     algo.norm.update(obs)
+    algo.norm_frozen = True  # the clone is a function of these normalised inputs: keep them
+    algo.critic_trained = False  # the first TRPO batch fits the critic on the clone's own rollouts
     x, y = torch.as_tensor(algo.norm(obs)), torch.as_tensor(labels)
     opt = torch.optim.Adam(algo.policy.mean_net.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(seed)
@@ -88,7 +91,7 @@ class NoisyTeacher:
         self.teacher, self.noise = teacher, noise
 
     def start_path(self, seed: int) -> None:
-        self.rng = np.random.default_rng(seed)
+        self.rng = stream_rng(seed, ACTOR_STREAM)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         a = self.teacher.act(obs)
@@ -97,11 +100,14 @@ class NoisyTeacher:
 
 def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config: TRPOConfig | None = None,
                workers: int = 2, base_design: Design | None = None,
-               progress: Callable[[dict[str, Any]], None] | None = None) -> Path:
+               progress: Callable[[dict[str, Any]], None] | None = None, init: str | Path | None = None) -> Path:
     """Train the curriculum into ``out_dir``, resuming from its checkpoint if one is there.
 
     A finished run (``curriculum_complete`` in the checkpoint, e.g. after model selection
-    replaced it with an earlier stage's policy) is left as it is.
+    replaced it with an earlier stage's policy) is left as it is. ``init``: a checkpoint
+    (e.g. a behaviour clone) to start from instead of the curriculum's imitation stages; its
+    normaliser stays frozen, its critic is fitted on its own first batch, and its
+    exploration noise starts at ``config.init_log_std``.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -116,6 +122,14 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
         done = meta.get("stage_done", False)
         elapsed = float(meta.get("wall_s", 0.0))
         rows = [r for r in rows if r["iteration"] < algo.iteration]  # drop rows past the checkpoint
+    elif init is not None:
+        algo, _ = checkpoint.load(init, option="--init")
+        cfg = config or TRPOConfig()
+        algo.config, algo.iteration = cfg, 0
+        algo.norm_frozen, algo.critic_trained = True, False
+        with torch.no_grad():
+            algo.policy.log_std.fill_(cfg.init_log_std)
+        stage_index, stage_iter, done, elapsed = 0, 0, False, 0.0
     else:
         algo = TRPO(OBS_DIM, ACT_DIM, config)
         stage_index, stage_iter, done, elapsed = 0, 0, False, 0.0
@@ -125,6 +139,9 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
             stage_index, stage_iter, done = stage_index + 1, 0, False
             continue
         stage = stages[stage_index]
+        if stage.kind == "imitate" and init is not None and algo.iteration == 0:
+            stage_index += 1  # the init checkpoint stands in for the imitation
+            continue
         design = stage.design(base)
         with Sampler(design, stage.env_config(), n_workers=workers) as sampler:
             if stage.kind == "imitate":

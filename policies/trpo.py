@@ -40,8 +40,9 @@ class TRPOConfig:
     backtrack_iters: int = 10
     backtrack_ratio: float = 0.8
     value_lr: float = 1e-3
-    value_epochs: int = 5
+    value_epochs: int = 20  # about 400 Adam steps on a 5,000-action batch (sb3-contrib's critic gets as many)
     value_minibatch: int = 256
+    critic_warmup_epochs: int = 100  # a critic never fitted (a clone's) is fitted this long before the first step
     init_log_std: float = -1.0  # std 0.37 of an action in [-1, 1]; what the shipped base policy started with
     fisher_subsample: int = 5  # Fisher-vector products on every 5th sample: update under 10% of an iteration
     seed: int = 0
@@ -131,6 +132,14 @@ def conjugate_gradient(fvp: Callable[[torch.Tensor], torch.Tensor], b: torch.Ten
     return x
 
 
+def explained_variance(algo: TRPO, obs_norm: np.ndarray, returns: np.ndarray) -> float:
+    """1 - Var(returns - V) / Var(returns) of the critic on normalised observations; 1 is perfect."""
+    with torch.no_grad():
+        v = algo.value(torch.as_tensor(obs_norm)).numpy()
+    var = float(np.var(returns))
+    return float(1.0 - np.var(returns - v) / var) if var > 1e-12 else 0.0
+
+
 def gaussian_kl(mu_old: torch.Tensor, log_std_old: torch.Tensor, mu: torch.Tensor,
                 log_std: torch.Tensor) -> torch.Tensor:
     """Mean over samples of KL(old || new), diagonal Gaussians, summed over action dims."""
@@ -150,6 +159,10 @@ class TRPO:
         self.value_opt = torch.optim.Adam(self.value.parameters(), lr=self.config.value_lr)
         self.norm = RunningNorm(obs_dim)
         self.iteration = 0
+        # Frozen after behaviour cloning: the normaliser is part of the policy's function, and
+        # moving it under a policy that was not trained with it degrades that policy.
+        self.norm_frozen = False
+        self.critic_trained = False  # False: fit the value function on the first batch before a policy step
 
     def actor(self, deterministic: bool = False) -> PolicySnapshot:
         return PolicySnapshot.from_policy(self.policy, self.norm, deterministic)
@@ -178,10 +191,52 @@ class TRPO:
         return (np.concatenate(obs), np.concatenate(acts), np.concatenate(advs), np.concatenate(rets))
 
     # --- one update ---------------------------------------------------------------
+    def _fit_value(self, obs: torch.Tensor, ret: torch.Tensor, epochs: int, salt: int = 0) -> float:
+        """Regression of the value function on returns, minibatch Adam; the last epoch's mean loss."""
+        c, n = self.config, len(ret)
+        perm_gen = torch.Generator().manual_seed(c.seed * 100_003 + self.iteration * 7 + salt)
+        losses: list[float] = []
+        for _ in range(epochs):
+            perm = torch.randperm(n, generator=perm_gen)
+            losses = []
+            for i in range(0, n, c.value_minibatch):
+                idx = perm[i:i + c.value_minibatch]
+                loss = ((self.value(obs[idx]) - ret[idx]) ** 2).mean()
+                self.value_opt.zero_grad()
+                loss.backward()
+                self.value_opt.step()
+                losses.append(float(loss.detach()))
+        return float(np.mean(losses)) if losses else 0.0
+
+    def warm_up_critic(self, paths: list[PathLike]) -> dict[str, float]:
+        """Fit a never-trained critic on this batch before the policy moves.
+
+        Targets are GAE(lambda) returns recomputed a few times as the critic improves (the
+        lambda-return of a critic that knows nothing is the Monte Carlo return, bootstrapped
+        at truncation), so the first advantages are not those of a random critic.
+        """
+        c = self.config
+        rounds = 4
+        _, _, _, ret0 = self._advantages(paths)
+        with torch.no_grad():  # the targets' own scale, so the MLP fits numbers of order 1
+            self.value.out_offset.fill_(float(np.mean(ret0)))
+            self.value.out_scale.fill_(float(np.std(ret0)) + 1e-3)
+            self.value.net[-1].weight.zero_()
+            self.value.net[-1].bias.zero_()
+        for k in range(rounds):
+            obs_np, _, _, ret_np = self._advantages(paths)
+            self._fit_value(torch.as_tensor(obs_np), torch.as_tensor(ret_np), max(1, c.critic_warmup_epochs // rounds),
+                            salt=1 + k)
+        obs_np, _, _, ret_np = self._advantages(paths)
+        self.critic_trained = True
+        return {"critic_warmup_ev": explained_variance(self, obs_np, ret_np)}
+
     def update(self, paths: list[PathLike]) -> dict[str, float]:
         c = self.config
         t0 = time.perf_counter()
+        warm = self.warm_up_critic(paths) if not self.critic_trained else {}
         obs_np, act_np, adv_np, ret_np = self._advantages(paths)
+        ev_before = explained_variance(self, obs_np, ret_np)
         obs, act = torch.as_tensor(obs_np), torch.as_tensor(act_np)
         adv = torch.as_tensor((adv_np - adv_np.mean()) / (adv_np.std() + 1e-8))
         with torch.no_grad():
@@ -229,24 +284,17 @@ class TRPO:
                 kl_value = 0.0
         t_policy = time.perf_counter() - t0
 
-        # value function: regression on the GAE returns, a few epochs of Adam
-        ret = torch.as_tensor(ret_np)
-        n = len(ret)
-        perm_gen = torch.Generator().manual_seed(c.seed * 100_003 + self.iteration)
-        for _ in range(c.value_epochs):
-            perm = torch.randperm(n, generator=perm_gen)
-            for i in range(0, n, c.value_minibatch):
-                idx = perm[i:i + c.value_minibatch]
-                loss = ((self.value(obs[idx]) - ret[idx]) ** 2).mean()
-                self.value_opt.zero_grad()
-                loss.backward()
-                self.value_opt.step()
-        # the normaliser follows the data only after the update, so the behaviour that
-        # produced this batch is the one the surrogate was computed for
-        for p in paths:
-            self.norm.update(p.obs)
+        # value function: regression on the GAE returns
+        self._fit_value(obs, torch.as_tensor(ret_np), c.value_epochs)
+        # the normaliser follows the data only after the update (so the surrogate was computed
+        # for the behaviour that produced this batch), and never once it is frozen
+        if not self.norm_frozen:
+            for p in paths:
+                self.norm.update(p.obs)
         self.iteration += 1
         return {
+            **warm,
+            "explained_variance": ev_before,
             "surrogate_gain": float(loss_new) - loss_old_value if accepted else 0.0,
             "expected_gain": float(expected),
             "kl": kl_value,

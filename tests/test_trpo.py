@@ -10,13 +10,13 @@ import torch
 from point_mass import PointMass
 
 from policies import checkpoint
-from policies.curriculum import load_curriculum
+from policies.curriculum import PAPER_CURRICULUM, load_curriculum
 from policies.finetune import FineTuneTask, fine_tune
 from policies.networks import PolicySnapshot, RunningNorm
 from policies.train import train_base
 from policies.trpo import TRPO, LocalSampler, TRPOConfig, conjugate_gradient, gaussian_kl
 from roach_design.core.design import Design
-from roach_design.core.errors import CheckpointError, DesignError, SpecError
+from roach_design.core.errors import CheckpointError, SpecError, UserError
 
 SMALL = TRPOConfig(batch_actions=1600, discount=0.99, seed=3, init_log_std=-0.5)
 
@@ -96,10 +96,18 @@ def test_checkpoint_round_trip_without_pickle(tmp_path) -> None:
         checkpoint.load_actor(tmp_path)  # a point-mass policy does not fit the robots
 
 
-def test_curriculum_is_data_and_follows_the_paper(tmp_path) -> None:
+def test_the_base_curriculum_trains_the_whole_climb_from_every_start() -> None:
     stages = load_curriculum()
+    assert stages[0].kind == "imitate" and stages[-1].kind == "trpo"
+    last = stages[-1]
+    assert last.start == "mix" and last.reward == "r4" and last.step_height_m == 0.05
+    assert last.horizon_actions * 0.1 >= 30.0  # long enough to reach the top (a climb takes 11-16 s)
+
+
+def test_curriculum_is_data_and_follows_the_paper(tmp_path) -> None:
+    stages = load_curriculum(PAPER_CURRICULUM)
     names = [s.name for s in stages]
-    assert names[1:3] == ["flat-r1", "flat-r2"] and not stages[1].connections
+    assert names[0:2] == ["flat-r1", "flat-r2"] and not stages[0].connections
     trpo = [s for s in stages if s.kind == "trpo"]
     assert [s.reward for s in trpo][:2] == ["r1", "r2"] and trpo[-1].reward == "r4"
     assert trpo[-1].obstacle == "step" and trpo[-1].step_height_m == 0.05 and trpo[-1].channel_width_m == 0.20
@@ -112,7 +120,7 @@ def test_curriculum_is_data_and_follows_the_paper(tmp_path) -> None:
     with pytest.raises(SpecError, match=r"stage\[0\]\.rewrad"):
         load_curriculum(bad)
     bad.write_text('[[stage]]\nname = "x"\nchannel_width_m = 0.01\n')
-    with pytest.raises(DesignError, match="arena.channel_width_m"):
+    with pytest.raises(UserError, match="channel_width_m"):
         load_curriculum(bad)
 
 

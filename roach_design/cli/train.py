@@ -43,11 +43,15 @@ def train() -> None:
 @click.option("--init-log-std", default=TRPOConfig.init_log_std, show_default=True, type=Finite(-10.0, 2.0))
 @click.option("--select/--no-select", default=True, show_default=True,
               help="end by keeping the stage whose policy climbs best on validation episodes")
-def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, select) -> None:
+@click.option("--init", "init_dir", type=click.Path(file_okay=False), default=None,
+              help="start from this checkpoint (e.g. a behaviour clone) instead of the imitation stages")
+def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, select, init_dir) -> None:
     """Run (or resume) the curriculum; per-iteration log in OUT/log.parquet."""
     console = Console(stderr=True)
     stages = load_curriculum(curriculum)  # a bad file is refused before any work
     check_writable_dir("--out", out_dir)
+    if init_dir is not None:
+        check(init_dir, "--init")
     if (Path(out_dir) / "checkpoint.json").exists():
         check(out_dir, "--out")  # resuming: the checkpoint there must load
 
@@ -62,7 +66,7 @@ def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_s
                       f"{row['sample_s'] + row['update_s']:4.1f} s/it  left <= {row['time_left_s'] / 60:5.1f} min")
 
     cfg = TRPOConfig(seed=seed, batch_actions=batch_actions, init_log_std=init_log_std)
-    train_base(out_dir, curriculum, cfg, workers=workers, progress=show)
+    train_base(out_dir, curriculum, cfg, workers=workers, progress=show, init=init_dir)
     if select and not read_meta(out_dir).get("curriculum_complete"):
         select_stage(out_dir, stages, workers=workers)
     click.echo(f"checkpoint: {out_dir}")

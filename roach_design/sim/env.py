@@ -32,6 +32,7 @@ from mjcf_builder.runtime import BACK, FRONT, SceneIndex, has_warning, quat_to_e
 from mjcf_builder.scene import compile_model
 from roach_design.core.design import MAGNET_PROUD_M, Design
 from roach_design.core.errors import OptionError
+from roach_design.core.seeding import ENV_STREAM, stream_rng
 from roach_design.core.task import PAPER_BACK_START_XY_M
 from roach_design.sim.obs import CONNECTIONS, OBS_DIM, OBSTACLE, ROBOT_SLICES
 
@@ -40,6 +41,9 @@ FRAME_SKIP = round(CONTROL_DT_S / TIMESTEP_S)  # physics steps per action
 ACT_DIM = 7
 OBSTACLE_CODES = {"flat": 0.0, "step": 1.0, "slope": 2.0}
 STARTS = ("train", "I", "II", "III")
+# "mix": each episode draws one of STARTS, so training also covers the states a policy
+# that starts far back only passes through (aligned at the step, pitched up on it)
+MIX = "mix"
 ENGAGED_FRACTION = 0.1
 
 
@@ -102,8 +106,8 @@ class EnvConfig:
     terminate_on_success: bool = True
 
     def __post_init__(self) -> None:
-        if self.start not in STARTS:
-            raise OptionError("start", self.start, f"one of {', '.join(STARTS)}")
+        if self.start not in (*STARTS, MIX):
+            raise OptionError("start", self.start, f"one of {', '.join((*STARTS, MIX))}")
         if self.reward not in REWARD_TERMS:
             raise OptionError("reward", self.reward, f"one of {', '.join(REWARD_TERMS)}")
         if self.horizon_actions < 1:
@@ -175,7 +179,7 @@ class ClimbEnv:
         # a pair counts as engaged while it pulls at least this (10% of its contact pull)
         self._engaged_pull_n = ENGAGED_FRACTION * self.ix.magnet_pull(0.0)
         self._front_geoms = self._robot_geom_ids(FRONT)
-        self._rng = np.random.default_rng(seed)
+        self._rng = stream_rng(seed, ENV_STREAM) if seed is not None else np.random.default_rng()
         self._terms = self.config.enabled_terms
         self._t = 0
         self._states: list[Outcome] = []
@@ -184,7 +188,7 @@ class ClimbEnv:
     # --- public interface -----------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            self._rng = stream_rng(seed, ENV_STREAM)
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self.ix.attach_tether(False)
@@ -195,7 +199,11 @@ class ClimbEnv:
         self._lateral_count = 0
         self._t = 0
         self._states: list[Outcome] = []
-        self._start_state(self.config.start)
+        start = self.config.start
+        if start == MIX:
+            start = STARTS[int(self._rng.integers(len(STARTS)))]
+        self.start_kind = start
+        self._start_state(start)
         mujoco.mj_forward(m, d)
         self._measure()
         self.state = self._classify()
