@@ -184,3 +184,25 @@ def test_fine_tune_starts_from_a_checkpoint_on_a_changed_design(tmp_path) -> Non
     assert [i for i, _ in reports] == [0, 1] and len(log) == 2
     meta = checkpoint.read_meta(tmp_path / "ft")
     assert meta["design_hash"] == design.digest() and meta["fine_tuned_from"] == str(base)
+    # the normaliser the base was trained with does not move under the fine-tune
+    before, _ = checkpoint.load(base)
+    assert np.array_equal(before.norm.mean, algo.norm.mean) and np.array_equal(before.norm.var, algo.norm.var)
+    assert meta["norm_frozen"] and meta["critic_trained"]
+    assert float(algo.policy.log_std.max()) < np.log(task.exploration_std) + 0.1  # started there; TRPO moves it little
+
+
+def test_actor_noise_and_start_noise_are_independent() -> None:
+    """The same path seed drives the start and the actor, through separate streams."""
+    from mjcf_builder.runtime import FRONT
+    from roach_design.sim.env import ACT_DIM, OBS_DIM, ClimbEnv
+
+    env = ClimbEnv(Design())
+    actor = TRPO(OBS_DIM, ACT_DIM).actor()
+    starts, noises = [], []
+    for s in range(1500):
+        obs, _ = env.reset(seed=s)
+        starts.append(float(env.data.qpos[env.ix.robots[FRONT].qpos]))
+        actor.start_path(s)
+        noises.append(float(actor.act(obs)[0] - actor.mean(obs)[0]))
+    assert np.std(starts) > 0 and np.std(noises) > 0
+    assert abs(np.corrcoef(starts, noises)[0, 1]) < 0.1  # 0.75 when both used default_rng(seed)
