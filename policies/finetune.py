@@ -60,7 +60,8 @@ class FineTuneTask:
 
 def fine_tune(policy_dir: str | Path, design: Design, task: FineTuneTask, out_dir: str | Path | None = None,
               workers: int = 2, sampler: Sampler | None = None,
-              report: Callable[[int, dict[str, Any]], None] | None = None) -> tuple[TRPO, list[dict[str, Any]]]:
+              report: Callable[[int, dict[str, Any]], None] | None = None,
+              after_iteration: Callable[[int, TRPO], None] | None = None) -> tuple[TRPO, list[dict[str, Any]]]:
     """A short TRPO run from a checkpoint on ``design`` (the search's inner loop).
 
     ``sampler``, if given, must have been made for ``design`` and ``task.env_config()``
@@ -87,6 +88,8 @@ def fine_tune(policy_dir: str | Path, design: Design, task: FineTuneTask, out_di
             log.append(row)
             if report:
                 report(i, row)
+            if after_iteration:  # e.g. a pruner's deterministic evaluation of the policy so far
+                after_iteration(i, algo)
     finally:
         if own:
             sampler.close()

@@ -19,7 +19,7 @@ from roach_design.core.design import Design
 from roach_design.core.errors import UserError
 from roach_design.core.seeding import path_seed
 from roach_design.evaluation.evaluate import evaluate
-from roach_design.evaluation.stats import wilson_interval
+from roach_design.evaluation.stats import paired_difference, wilson_interval
 from roach_design.sim.env import ACT_DIM, FRAME_SKIP, ClimbEnv, EnvConfig
 from roach_design.sim.obs import OBS_DIM
 from roach_design.sim.sampling import Sampler, run_path
@@ -222,8 +222,6 @@ def bench_mechanism(trials: int = 114, episodes: int = 16, confirm_episodes: int
     """TPE over the mechanism with the scripted climber (screening on seed ``seed``), then the
     best and the search's starting design on ``confirm_episodes`` fresh seeds (``seed + 1``),
     paired: the difference with its 95% interval and McNemar's exact p."""
-    from scipy.stats import binomtest
-
     optuna.logging.set_verbosity(optuna.logging.WARNING)
 
     def objective(trial: optuna.Trial) -> float:
@@ -244,12 +242,8 @@ def bench_mechanism(trials: int = 114, episodes: int = 16, confirm_episodes: int
         result = evaluate(ScriptedClimber(), Design().replace(**values), "full", confirm_episodes, seed + 1)
         outcomes[name] = [("Success" in p.info.get("states", [])) for p in result.paths]
     a, b = outcomes["best"], outcomes["start"]
-    n10 = sum(x and not y for x, y in zip(a, b, strict=True))
-    n01 = sum(y and not x for x, y in zip(a, b, strict=True))
-    diff = (sum(a) - sum(b)) / confirm_episodes
-    se = (max(n10 + n01 - (n10 - n01) ** 2 / confirm_episodes, 0.0)) ** 0.5 / confirm_episodes
+    paired = paired_difference(a, b)
     return {"trials": trials, "best_trial": best.number, "best_params": best.params, "screening_success": best.value,
             "confirmed_best": sum(a) / confirm_episodes, "confirmed_best_ci95": list(wilson_interval(sum(a), len(a))),
             "confirmed_start": sum(b) / confirm_episodes, "confirmed_start_ci95": list(wilson_interval(sum(b), len(b))),
-            "paired_difference": diff, "paired_ci95": [diff - 1.96 * se, diff + 1.96 * se],
-            "mcnemar_p": binomtest(n10, n10 + n01, 0.5).pvalue if n10 + n01 else 1.0}
+            "paired_difference": paired["difference"], "paired_ci95": paired["ci95"], "mcnemar_p": paired["mcnemar_p"]}

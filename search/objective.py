@@ -64,6 +64,7 @@ class Objective:
         trial_dir = self._mkdir(self.run_dir / "trials" / f"{trial.number:06d}")
         timings = {"build_s": 0.0, "finetune_s": 0.0, "eval_s": 0.0}
         values = {p.path: p.suggest(trial) for p in spec.space if not p.fixed}
+        trial.set_user_attr("baseline", bool(trial.user_attrs.get("baseline", False)))
         # the values tried go in every row, a refused design's included
         row.update({p.path: p.value for p in spec.space if p.fixed})
         row.update(values)
@@ -71,7 +72,8 @@ class Objective:
             self.on_stage(trial.number, "build")
             try:
                 design = spec.design(values)
-                paths = export_design(design, trial_dir / "design")
+                conditions = spec.conditions(design)
+                paths = export_design(conditions[0], trial_dir / "design")
             except DesignError as exc:
                 raise TrialFailed(f"design refused: {exc}") from None
             except Exception as exc:  # a model that MuJoCo will not compile
@@ -84,16 +86,24 @@ class Objective:
             t1 = time.perf_counter()
             task = spec.finetune_task()
             policy_dir = trial_dir / "policy"
-            # one worker pool for the fine-tune and the evaluation, the design compiled once
-            with Sampler(design, task.env_config(), n_workers=self.sampling_workers) as sampler:
+            # one worker pool for the fine-tune and the evaluation, each condition compiled once
+            with Sampler(conditions[0], task.env_config(), n_workers=self.sampling_workers,
+                         conditions=conditions) as sampler:
                 if task.iterations > 0:
-                    def report(i: int, stats: dict[str, Any]) -> None:
-                        if (i + 1) % spec.report_every == 0 and len(spec.directions) == 1:
-                            trial.report(stats["success_estimate"], i)
-                            if trial.should_prune():
-                                raise optuna.TrialPruned(f"pruned after {i + 1} fine-tune iterations")
+                    def judge(i: int, algo: Any) -> None:
+                        """The pruner sees the policy's mean action on >= 20 fixed episodes, not a
+                        noisy exploration batch (which pruned designs that score well)."""
+                        if spec.pruner == "none" or (i + 1) % spec.report_every or len(spec.directions) > 1:
+                            return
+                        res = evaluate(algo.actor(deterministic=True), conditions[0], spec.scenario,
+                                       spec.pruner_episodes, spec.pruner_seed, spec.horizon_s, sampler=sampler,
+                                       conditions=conditions)
+                        trial.report(res.summary["success_rate"], i)
+                        if trial.should_prune():
+                            raise optuna.TrialPruned(f"pruned after {i + 1} fine-tune iterations")
 
-                    fine_tune(spec.base_policy_dir, design, task, policy_dir, sampler=sampler, report=report)
+                    fine_tune(spec.base_policy_dir, conditions[0], task, policy_dir, sampler=sampler,
+                              after_iteration=judge)
                 else:
                     shutil.copytree(spec.base_policy_dir, policy_dir, dirs_exist_ok=True)
                 timings["finetune_s"] = time.perf_counter() - t1
@@ -101,8 +111,8 @@ class Objective:
                 self.on_stage(trial.number, "evaluate")
                 t2 = time.perf_counter()
                 actor = load_actor(policy_dir)
-                result = evaluate(actor, design, spec.scenario, spec.eval_episodes, spec.seed, spec.horizon_s,
-                                  sampler=sampler)
+                result = evaluate(actor, conditions[0], spec.scenario, spec.eval_episodes, spec.seed, spec.horizon_s,
+                                  sampler=sampler, conditions=conditions)
             timings["eval_s"] = time.perf_counter() - t2
             s = result.summary
             unstable = s["terminations"].get("unstable", 0) / s["episodes"]
@@ -158,15 +168,16 @@ class Objective:
         from roach_design.evaluation.render import render_design_png, render_episode
 
         out: list[Path] = []
+        shown = self.spec.conditions(design)[0]
         try:
-            out.append(render_design_png(design, trial_dir / "design.png"))
+            out.append(render_design_png(shown, trial_dir / "design.png"))
             try:
                 best = trial.study.best_value if len(self.spec.directions) == 1 else None
             except ValueError:  # no completed trial yet
                 best = float("-inf")
             if best is not None and value > best:  # a new best (the first completed trial included)
                 video = trial_dir / "climb.mp4"
-                render_episode(design, actor, env_config_for(self.spec.scenario, self.spec.horizon_s),
+                render_episode(shown, actor, env_config_for(self.spec.scenario, self.spec.horizon_s),
                                self.spec.seed, video, 480, 272, max_frames=120)
                 out.append(video)
         except Exception as exc:  # no OpenGL on this machine: the trial stands without pictures

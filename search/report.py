@@ -58,18 +58,14 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
     if len(spec.directions) == 1:
         notes.append("- Pareto front: single-objective study (add objectives.secondary for one)")
     files["success_vs_params_png"] = _success_vs_params(name, spec, out / "success_vs_params.png")
-    best_lines = []
-    if complete:
-        best = study.best_trial if len(spec.directions) == 1 else max(study.best_trials, key=lambda t: t.values[0])
-        trial_dir = studies.run_dir(name) / "trials" / f"{best.number:06d}"
+    best_lines = _result_lines(name, storage)
+    st = studies.status(name, storage)
+    if "best" in st:
+        trial_dir = studies.run_dir(name) / "trials" / f"{st['best']['trial']:06d}"
         for pic in ("design.png", "climb.mp4"):
             if (trial_dir / pic).exists():
                 shutil.copy(trial_dir / pic, out / f"best_{pic}")
                 files[f"best_{pic}"] = out / f"best_{pic}"
-        lo, hi = best.user_attrs.get("success_ci95", [float("nan")] * 2)
-        best_lines = [f"Best trial #{best.number}: success {best.values[0]:.1%} (95% CI {lo:.1%} to {hi:.1%}).", ""]
-        best_lines += [f"- `{k}` = {v:.4g}" if isinstance(v, float) else f"- `{k}` = {v}"
-                       for k, v in best.params.items()]
     md = [f"# Study {name}", "", f"{len(study.trials)} trials: " + ", ".join(
         f"{s.name.lower()} {sum(t.state == s for t in study.trials)}" for s in optuna.trial.TrialState
         if any(t.state == s for t in study.trials)), "", *best_lines, ""]
@@ -89,6 +85,36 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
     return files
 
 
+def _result_lines(name: str, storage: str | None) -> list[str]:
+    """The result first: the confirmed best against the baseline on the same fresh episodes."""
+    s = studies.status(name, storage)
+    b = s.get("best")
+    if not b:
+        return ["No completed trial yet."]
+    if "confirmed_success_rate" not in b:
+        return [f"Not confirmed yet: the best screened design is trial #{b['trial']} at "
+                f"{b['screening_success_rate']:.1%}; screening is not a result ('study confirm {name}').", ""]
+    d, base = s["improvement_ci95"], s["baseline"]
+    verdict = ("better than the baseline" if d[0] > 0 else "worse than the baseline" if d[1] < 0
+               else "not distinguishable from the baseline (the paired interval includes 0)")
+    lines = ["## Result (confirmed on fresh seeds)", "",
+             f"Best confirmed design: trial #{b['trial']}{' (the baseline itself)' if b['is_baseline'] else ''}, "
+             f"success {b['confirmed_success_rate']:.1%} (95% Wilson {b['confirmed_ci95'][0]:.1%} to "
+             f"{b['confirmed_ci95'][1]:.1%}) over {b['confirmed_episodes']} episodes; baseline (trial "
+             f"#{base['trial']}) {base['confirmed_success_rate']:.1%} on the same episodes.", "",
+             f"Best minus baseline: {s['improvement']:+.1%}, paired 95% interval {d[0]:+.1%} to {d[1]:+.1%}, "
+             f"McNemar p = {s['mcnemar_p']:.2g}: **{verdict}**.", "",
+             "| trial | baseline | screening | confirmed | 95% interval |", "| --- | --- | --- | --- | --- |"]
+    lines += [f"| {c['trial']} | {'yes' if c['baseline'] else ''} | {c['screening_success_rate']:.1%} | "
+              f"{c['success_rate']:.1%} | {c['ci95'][0]:.1%} to {c['ci95'][1]:.1%} |" for c in s["confirmed"]]
+    lines += ["", "Best design's parameters:", ""]
+    lines += [f"- `{k}` = {v:.4g}" if isinstance(v, float) else f"- `{k}` = {v}" for k, v in b["params"].items()]
+    if "pareto" in s:
+        lines += ["", "Pareto front (screening values: success, cost):", ""]
+        lines += [f"- trial #{p['trial']}: {p['values'][0]:.1%}, {p['values'][1]:.4g}" for p in s["pareto"]]
+    return lines + [""]
+
+
 def _success_vs_params(name: str, spec: Any, path: Path) -> Path:
     table = ResultStore(studies.run_dir(name) / "results").read_trials().to_pandas()
     done = table[table["state"] == "COMPLETE"]
@@ -99,7 +125,12 @@ def _success_vs_params(name: str, spec: Any, path: Path) -> Path:
     for ax, p in zip(axes.flat, params, strict=False):
         if len(done):
             y = done["success_rate"]
-            ax.errorbar(done[p].astype(float), y, yerr=[y - done["ci_low"], done["ci_high"] - y], fmt="o", ms=4,
+            x = done[p]
+            if x.dtype == object:  # a categorical field (e.g. the grade): positions with its labels
+                cats = sorted(x.unique())
+                ax.set_xticks(range(len(cats)), cats)
+                x = x.map({c: i for i, c in enumerate(cats)})
+            ax.errorbar(x.astype(float), y, yerr=[y - done["ci_low"], done["ci_high"] - y], fmt="o", ms=4,
                         capsize=2, alpha=0.8)
         ax.set_xlabel(p, fontsize=8)
         ax.set_ylabel("success rate", fontsize=8)

@@ -21,13 +21,15 @@ from roach_design.core.limits import (
     MAX_SEED,
     MAX_TRIALS,
 )
+from roach_design.core.seeding import path_seed
 from roach_design.core.task import apply_obstacle
 from roach_design.sim.tasks import SCENARIO_STARTS
 
 SECONDARY_OBJECTIVES = ("total_magnet_mass_kg", "max_tension_n")
 SAMPLERS = ("tpe", "random", "nsga2")
 PRUNERS = ("none", "median", "successive-halving")
-TOP_KEYS = {"study", "task", "budget", "sampler", "pruner", "objectives", "space"}
+TOP_KEYS = {"study", "task", "budget", "sampler", "pruner", "objectives", "space", "confirm", "baseline"}
+ARENA_TASK_FIELDS = ("arena.obstacle", "arena.step_height_m", "arena.slope_angle_deg", "arena.channel_width_m")
 
 
 @dataclass(frozen=True)
@@ -59,9 +61,14 @@ class Param:
 
 @dataclass(frozen=True)
 class StudySpec:
+    """A study: the searched mechanism fields, the task (one or several arena conditions),
+    the budgets of screening and confirmation, sampler, pruner and objectives."""
+
     space: tuple[Param, ...]
     scenario: str = FineTuneTask.scenario
-    obstacle: str = "step:0.05"
+    obstacles: tuple[str, ...] = ("step:0.05",)
+    channel_widths_m: tuple[float, ...] = ()  # empty: the design's own channel
+    search_arena: bool = False  # true: arena fields may be searched, and the task leaves them alone
     horizon_s: float = FineTuneTask.horizon_s
     finetune_iterations: int = FineTuneTask.iterations
     finetune_batch_actions: int = FineTuneTask.batch_actions
@@ -69,9 +76,14 @@ class StudySpec:
     report_every: int = 1
     sampler: str = "tpe"
     sampler_startup_trials: int = 5
-    pruner: str = "median"
+    pruner: str = "none"  # pruning on one exploration batch threw away good designs
     pruner_startup_trials: int = 3
     pruner_warmup_steps: int = 1
+    pruner_episodes: int = 20  # a pruner judges the policy's mean action on this many episodes
+    confirm_top_k: int = 3
+    confirm_episodes: int = 200
+    confirm_finetune_seeds: int = 2
+    baseline: tuple[tuple[str, Any], ...] = ()  # the design the best is compared with; empty: Design()
     seed: int = 0
     secondary_objective: str | None = None
     base_policy: str = "policies/base"
@@ -95,17 +107,57 @@ class StudySpec:
         return ["maximize"] + (["minimize"] if self.secondary_objective else [])
 
     def design(self, values: dict[str, Any]) -> Design:
-        """The trial's design: paper defaults, fixed values, then the sampled ones."""
+        """The trial's mechanism: defaults, fixed values, then the sampled ones (no task applied)."""
         fixed = {p.path: p.value for p in self.space if p.fixed}
-        return apply_obstacle(Design.from_dict({**fixed, **values}), self.obstacle)
+        return Design.from_dict({**fixed, **values})
 
-    def make_sampler(self) -> optuna.samplers.BaseSampler:
+    def conditions(self, design: Design) -> list[Design]:
+        """The design in every arena condition of the task (obstacles x channel widths).
+
+        An arena field the spec searches is the design's own and no condition changes it.
+        """
+        searched = {p.path for p in self.space if not p.fixed}
+        out = []
+        for obstacle in self.obstacles:
+            d = design if searched & {"arena.obstacle", "arena.step_height_m", "arena.slope_angle_deg"} else \
+                apply_obstacle(design, obstacle, "task.obstacles")
+            for width in self.channel_widths_m or (None,):
+                out.append(d if width is None or "arena.channel_width_m" in searched
+                           else d.replace(**{"arena.channel_width_m": width}))
+        return list(dict.fromkeys(out))  # searched arena fields can make conditions coincide
+
+    @property
+    def obstacle(self) -> str:
+        return self.obstacles[0]
+
+    def baseline_params(self) -> dict[str, Any]:
+        """The baseline's value of every searched field (Design() defaults unless [baseline] sets it)."""
+        base = Design.from_dict(dict(self.baseline)).to_dict()
+        return {p.path: base[p.path] for p in self.space if not p.fixed}
+
+    @property
+    def pruner_seed(self) -> int:
+        return path_seed(self.seed, PRUNER_STREAM) % (MAX_SEED + 1)
+
+    @property
+    def confirm_seed(self) -> int:
+        """Evaluation seed of confirmations: its episode seeds are disjoint from the screening's."""
+        return path_seed(self.seed, CONFIRM_STREAM) % (MAX_SEED + 1)
+
+    def confirm_finetune_seed(self, j: int) -> int:
+        return path_seed(self.seed, CONFIRM_STREAM, j) % (MAX_SEED + 1)
+
+    def make_sampler(self, stream: int = 0) -> optuna.samplers.BaseSampler:
+        """The sampler of one process. ``stream`` tells processes (and successive runs) apart,
+        so that no two draw the same parameters: each gets its own seed from the spec's, and
+        TPE lies about running trials (``constant_liar``) so parallel workers spread out."""
+        seed = path_seed(self.seed, SAMPLER_STREAM, stream) % (MAX_SEED + 1)
         if self.sampler == "random":
-            return optuna.samplers.RandomSampler(seed=self.seed)
+            return optuna.samplers.RandomSampler(seed=seed)
         if self.sampler == "nsga2":
-            return optuna.samplers.NSGAIISampler(seed=self.seed)
-        return optuna.samplers.TPESampler(seed=self.seed, n_startup_trials=self.sampler_startup_trials,
-                                          multivariate=True)
+            return optuna.samplers.NSGAIISampler(seed=seed)
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=self.sampler_startup_trials,
+                                          multivariate=True, constant_liar=True)
 
     def make_pruner(self) -> optuna.pruners.BasePruner:
         if self.pruner == "none" or self.secondary_objective:
@@ -125,6 +177,13 @@ def secondary_value(design: Design, name: str) -> float:
 
 
 _int, _number, _text, _bool = checks.integer, checks.number, checks.text, checks.boolean
+SAMPLER_STREAM, CONFIRM_STREAM, PRUNER_STREAM = 7_001, 7_002, 7_003  # path_seed streams of the spec's seed
+
+
+def _list(where: str, v: Any, item: Any) -> tuple[Any, ...]:
+    if not isinstance(v, list) or not v:
+        raise SpecError(where, v, "a non-empty list")
+    return tuple(item(f"{where}[{i}]", x) for i, x in enumerate(v))
 
 
 def _param(path: str, raw: Any) -> Param:
@@ -187,8 +246,14 @@ _SCHEMA: dict[str, dict[str, tuple[str | None, Any]]] = {
     "study": {"seed": ("seed", lambda w, v: _int(w, v, 0, MAX_SEED)),
               "base_policy": ("base_policy", _text)},
     "task": {"scenario": ("scenario", lambda w, v: _text(w, v, tuple(SCENARIO_STARTS))),
-             "obstacle": ("obstacle", _text),
+             "obstacle": ("obstacles", lambda w, v: (_text(w, v),)),
+             "obstacles": ("obstacles", lambda w, v: _list(w, v, _text)),
+             "channel_widths_m": ("channel_widths_m", lambda w, v: _list(w, v, lambda ww, x: _number(ww, x, 0.0, 1.0))),
+             "search_arena": ("search_arena", _bool),
              "horizon_s": ("horizon_s", lambda w, v: _number(w, v, 0.0, MAX_HORIZON_S, low_open=True))},
+    "confirm": {"top_k": ("confirm_top_k", lambda w, v: _int(w, v, 0, 100)),
+                "episodes": ("confirm_episodes", lambda w, v: _int(w, v, 2, MAX_EPISODES)),
+                "finetune_seeds": ("confirm_finetune_seeds", lambda w, v: _int(w, v, 1, 100))},
     "budget": {"finetune_iterations": ("finetune_iterations", lambda w, v: _int(w, v, 0, MAX_ITERATIONS)),
                "finetune_batch_actions": ("finetune_batch_actions", lambda w, v: _int(w, v, 1, MAX_BATCH_ACTIONS)),
                "eval_episodes": ("eval_episodes", lambda w, v: _int(w, v, 1, MAX_EPISODES)),
@@ -197,7 +262,8 @@ _SCHEMA: dict[str, dict[str, tuple[str | None, Any]]] = {
                 "n_startup_trials": ("sampler_startup_trials", lambda w, v: _int(w, v, 0, MAX_TRIALS))},
     "pruner": {"kind": ("pruner", lambda w, v: _text(w, v, PRUNERS)),
                "n_startup_trials": ("pruner_startup_trials", lambda w, v: _int(w, v, 0, MAX_TRIALS)),
-               "n_warmup_steps": ("pruner_warmup_steps", lambda w, v: _int(w, v, 0, MAX_ITERATIONS))},
+               "n_warmup_steps": ("pruner_warmup_steps", lambda w, v: _int(w, v, 0, MAX_ITERATIONS)),
+               "episodes": ("pruner_episodes", lambda w, v: _int(w, v, 20, MAX_EPISODES))},
     "objectives": {"primary": (None, lambda w, v: _text(w, v, ("success_rate",))),
                    "secondary": ("secondary_objective", lambda w, v: _text(w, v, SECONDARY_OBJECTIVES))},
 }
@@ -224,6 +290,15 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
     if not any(not p.fixed for p in space):
         raise SpecError("space", sorted(flat), "at least one searched field (low/high or choices)")
     kw: dict[str, Any] = {"space": space, "source": text}
+    if "baseline" in data:
+        base = data["baseline"]
+        flat_base = {f"{k}.{kk}": vv for k, v in base.items() if isinstance(v, dict) for kk, vv in v.items()}
+        flat_base |= {k: v for k, v in base.items() if not isinstance(v, dict)}
+        try:
+            Design.from_dict(flat_base)
+        except UserError as exc:
+            raise SpecError(f"baseline.{exc.path}", exc.value, exc.allowed) from None
+        kw["baseline"] = tuple(sorted(flat_base.items()))
     for table, keys in _SCHEMA.items():
         for k, v in data.get(table, {}).items():
             if k not in keys:
@@ -238,12 +313,30 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
 
 
 def _check_spec(spec: StudySpec) -> None:
-    """What needs several fields or a design: the obstacle, and ranges against geometry."""
-    try:
-        apply_obstacle(Design(), spec.obstacle, "task.obstacle")
-    except UserError as exc:
-        raise SpecError(exc.path, exc.value, exc.allowed) from None
-    base = spec.design({})  # fixed values and the obstacle make a valid design
+    """What needs several fields or a design: obstacles, arena fields, baseline, ranges."""
+    if not spec.obstacles:
+        raise SpecError("task.obstacles", [], "at least one obstacle, e.g. [\"step:0.05\"]")
+    for ob in spec.obstacles:
+        try:
+            apply_obstacle(Design(), ob, "task.obstacles")
+        except UserError as exc:
+            raise SpecError(exc.path, exc.value, exc.allowed) from None
+    arena = [p.path for p in spec.space if p.path in ARENA_TASK_FIELDS]
+    if arena and not spec.search_arena:
+        raise SpecError(f"space.{arena[0]}", "searched", "a mechanism field: the arena is the task ([task] "
+                                                        "obstacles, channel_widths_m); to search the arena "
+                                                        "itself, set [task] search_arena = true")
+    for path, value in spec.baseline_params().items():
+        p = next(q for q in spec.space if q.path == path)
+        inside = value in p.choices if p.choices is not None else p.low - 1e-12 <= value <= p.high + 1e-12
+        if not inside:
+            raise SpecError(f"baseline.{path}", value, "a value inside the searched space (the baseline is "
+                                                       "enqueued as the study's first trial); set it in [baseline]")
+    if spec.confirm_episodes % spec.confirm_finetune_seeds:
+        raise SpecError("confirm.episodes", spec.confirm_episodes,
+                        f"a multiple of confirm.finetune_seeds ({spec.confirm_finetune_seeds})")
+    base = spec.design({})  # fixed values make a valid design
+    spec.conditions(base)  # and every condition builds (obstacle and channel within the design's bounds)
     # Ranges must also fit the bounds that other fields impose (a magnet on the body, a
     # channel wider than a robot), unless those other fields are searched too.
     searched_robot = any(p.path.startswith("robot.") and not p.fixed for p in spec.space)

@@ -11,6 +11,7 @@ import shutil
 import sys
 import tempfile
 import tomllib
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,8 @@ from mjcf_builder.export import export_design
 from policies.checkpoint import check as check_checkpoint
 from roach_design.core.errors import StudyError, UserError
 from roach_design.core.process import die_with_parent
+from search.confirm import run_confirmation
+from search.confirm import summary as confirmation_summary
 from search.objective import Objective, TrialFailed
 from search.spec import StudySpec, load_spec, parse_spec
 from search.storage import STORAGE_ENV, make_storage, redact, without_password
@@ -132,6 +135,8 @@ def create(name: str, spec_path: str | Path, storage: str | None = None, load_if
     study.set_user_attr("spec_toml", spec.source)
     study.set_user_attr("run_dir", str(folder.resolve()))
     set_metric_names(study, spec)
+    if not study.get_trials(deepcopy=False):  # the baseline is the first trial, screened like any other
+        study.enqueue_trial(spec.baseline_params(), user_attrs={"baseline": True})
     (folder / "spec.toml").write_text(spec.source)
     _write_private(folder / "storage.txt", without_password(url) + "\n")
     return study
@@ -180,6 +185,9 @@ def _optimize(name: str, storage: str | None, n_trials: int, timeout: float | No
               worker_id: str, on_stage: Any = None, callbacks: list[Any] | None = None,
               heartbeat_s: float | None = None) -> None:
     study, spec = load(name, storage, heartbeat_s)
+    # a sampler of its own: seeded by this worker and by how far the study is, so two
+    # processes never draw the same parameters and a resumed run does not repeat its first
+    study.sampler = spec.make_sampler(zlib.crc32(worker_id.encode()) * 100_003 + len(study.trials))
     try:  # a base policy broken since 'create' stops the study before any trial
         check_checkpoint(spec.base_policy_dir, "study.base_policy")
     except UserError as exc:
@@ -222,7 +230,7 @@ def _requeue_interrupted(study: optuna.Study) -> None:
 
 
 def worker(name: str, storage: str | None, n_trials: int | None, timeout: float | None = None,
-           sampling_workers: int = 0, heartbeat_s: float | None = None) -> None:
+           sampling_workers: int = 0, heartbeat_s: float | None = None, worker_id: str | None = None) -> None:
     """One of any number of workers on any machines, all pointed at one storage."""
     import socket
 
@@ -230,14 +238,14 @@ def worker(name: str, storage: str | None, n_trials: int | None, timeout: float 
 
     torch.set_num_threads(1)
     optuna.logging.set_verbosity(optuna.logging.ERROR)
-    _optimize(name, storage, n_trials, timeout, sampling_workers, f"{socket.gethostname()}-{os.getpid()}",
+    _optimize(name, storage, n_trials, timeout, sampling_workers, worker_id or f"{socket.gethostname()}-{os.getpid()}",
               heartbeat_s=heartbeat_s)
 
 
 def _worker_main(name: str, storage: str | None, n_trials: int, timeout: float | None, worker_id: str) -> None:
     die_with_parent()
     try:
-        worker(name, storage, n_trials, timeout)
+        worker(name, storage, n_trials, timeout, worker_id=worker_id)
     except UserError as exc:  # one line, and the parent stops the other workers
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)
@@ -285,6 +293,17 @@ def _join_all(procs: list[Any]) -> None:
                                  "workers that finish their trials (its error is printed above)")
 
 
+def confirm(name: str, storage: str | None = None, sampling_workers: int = 2, on_stage: Any = None) -> dict[str, Any]:
+    """Confirm the top-k screened designs and the baseline on fresh seeds (see search.confirm)."""
+    study, spec = load(name, storage)
+    check_checkpoint(spec.base_policy_dir, "study.base_policy")
+    try:
+        out = run_confirmation(study, spec, run_dir(name), sampling_workers, on_stage)
+    except ValueError as exc:
+        raise StudyError("NAME", name, str(exc)) from None
+    return out  # type: ignore[return-value]
+
+
 def status(name: str, storage: str | None = None) -> dict[str, Any]:
     study, spec = load(name, storage)
     trials = study.get_trials(deepcopy=False)
@@ -294,10 +313,33 @@ def status(name: str, storage: str | None = None) -> dict[str, Any]:
     out: dict[str, Any] = {"study": name, "storage": redact(_storage(name, storage)), "trials": len(trials),
                            "states": states, "directions": spec.directions}
     complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+    confirmed = confirmation_summary(study)
+    if confirmed:  # the result: confirmed on fresh seeds, compared with the baseline on the same episodes
+        b, base = confirmed["best"], confirmed["baseline"]
+        out["best"] = {"trial": b["trial"], "params": b["params"], "is_baseline": b["baseline"],
+                       "screening_success_rate": b["screening_success_rate"],
+                       "confirmed_success_rate": b["success_rate"], "confirmed_episodes": b["episodes"],
+                       "confirmed_ci95": b["ci95"]}
+        out["baseline"] = {"trial": base["trial"], "params": base["params"],
+                           "confirmed_success_rate": base["success_rate"], "confirmed_episodes": base["episodes"],
+                           "confirmed_ci95": base["ci95"]}
+        out["improvement"] = confirmed["improvement"]
+        out["improvement_ci95"] = confirmed["improvement_ci95"]
+        out["mcnemar_p"] = confirmed["mcnemar_p"]
+        out["confirmed"] = [{"trial": c["trial"], "baseline": c["baseline"], "success_rate": c["success_rate"],
+                             "ci95": c["ci95"], "screening_success_rate": c["screening_success_rate"]}
+                            for c in confirmed["confirmed"]]
+    elif complete:
+        t = max(complete, key=lambda t: (t.values[0], -t.number))
+        out["best"] = {"trial": t.number, "params": t.params, "confirmed": False,
+                       "screening_success_rate": t.values[0], "screening_ci95": t.user_attrs.get("success_ci95")}
     if complete:
-        best = _best_trials(study, spec)
-        out["best"] = [{"trial": t.number, "values": t.values, "success_ci95": t.user_attrs.get("success_ci95"),
-                        "params": t.params} for t in best]
+        out["screening"] = [{"trial": t.number, "values": t.values, "success_ci95": t.user_attrs.get("success_ci95"),
+                             "baseline": bool(t.user_attrs.get("baseline")), "params": t.params}
+                            for t in sorted(complete, key=lambda t: (-t.values[0], t.number))[:10]]
+    if complete and len(spec.directions) > 1:
+        out["pareto"] = [{"trial": t.number, "values": t.values, "params": t.params}
+                         for t in _best_trials(study, spec)]
     if len(complete) >= 2 and len(spec.directions) == 1:
         try:
             out["importances"] = dict(optuna.importance.get_param_importances(study))
@@ -317,26 +359,31 @@ def _best_trials(study: optuna.Study, spec: StudySpec) -> list[optuna.trial.Froz
 
 
 def export_best(name: str, out_dir: str | Path, storage: str | None = None) -> list[Path]:
-    """The best design (or each Pareto-optimal one): MJCF, design, build sheet, policy, summary."""
+    """The best confirmed design (and, with a cost objective, each Pareto-optimal screened one):
+    MJCF, design, build sheet, policy, evaluation. Everything is checked before anything is written."""
     study, spec = load(name, storage)
-    if not any(t.state == optuna.trial.TrialState.COMPLETE for t in study.get_trials(deepcopy=False)):
-        raise StudyError("NAME", name, "a study with at least one completed trial")
+    confirmed = confirmation_summary(study)
+    if confirmed is None:
+        raise StudyError("NAME", name, "a confirmed study ('study confirm NAME' first: screening alone is not a "
+                                       "result)")
     out = Path(out_dir)
-    folders = []
-    best = _best_trials(study, spec)
-    for t in best:
-        folder = out if len(best) == 1 else out / f"trial-{t.number:06d}"
-        src = run_dir(name) / "trials" / f"{t.number:06d}" / "policy"
+    best_c = confirmed["best"]
+    jobs = [(out, spec.design(best_c["params"]), Path(best_c["policy"]),
+             {"confirmed": best_c, "baseline": confirmed["baseline"], "improvement": confirmed["improvement"],
+              "improvement_ci95": confirmed["improvement_ci95"], "mcnemar_p": confirmed["mcnemar_p"]})]
+    for t in _best_trials(study, spec) if len(spec.directions) > 1 else []:
+        jobs.append((out / "pareto" / f"trial-{t.number:06d}", spec.design(dict(t.params)),
+                     run_dir(name) / "trials" / f"{t.number:06d}" / "policy",
+                     {"trial": t.number, "values": t.values, **t.user_attrs}))
+    for _, _, src, _ in jobs:
         if not (src / "weights.npz").is_file():
-            raise StudyError("NAME", name, f"a study whose best trial keeps its policy ({src} is missing; the "
-                                           "design alone: 'export-mjcf' with the trial's parameters)")
-        design = spec.design({k: v for k, v in t.params.items()})
-        export_design(design, folder)
+            raise StudyError("NAME", name, f"a study that keeps the policies it exports ({src} is missing; the "
+                                           "design alone: 'export-mjcf' with its parameters)")
+    for folder, design, src, evaluation in jobs:
+        export_design(spec.conditions(design)[0], folder)
         shutil.copytree(src, folder / "policy", dirs_exist_ok=True)
-        (folder / "evaluation.json").write_text(json.dumps(
-            {"trial": t.number, "values": t.values, **t.user_attrs}, indent=2, default=str) + "\n")
-        folders.append(folder)
-    return folders
+        (folder / "evaluation.json").write_text(json.dumps(evaluation, indent=2, default=str) + "\n")
+    return [j[0] for j in jobs]
 
 
 def dashboard(name: str, port: int = 8080, storage: str | None = None) -> None:

@@ -213,3 +213,31 @@ def test_workers_die_with_their_parent(tmp_path, env) -> None:
     while time.time() < deadline and any(_alive(k) for k in kids):
         time.sleep(0.2)
     assert not any(_alive(k) for k in kids), "workers outlived the killed 'study run'"
+
+
+@pytest.mark.parametrize("backend", ["sqlite", "postgres"])
+def test_two_processes_never_draw_the_same_parameters(backend, request, tmp_path, env) -> None:
+    url = request.getfixturevalue("postgres_url") if backend == "postgres" else None
+    name = f"distinct-{backend}"
+    spec = tmp_path / "tpe.toml"  # TPE: its startup draws are where identical seeds used to collide
+    spec.write_text(_spec(tmp_path).read_text().replace('kind = "random"', 'kind = "tpe"\nn_startup_trials = 3')
+                    .replace("eval_episodes = 3", "eval_episodes = 1"))
+    studies.create(name, spec, storage=url)
+    url = url or studies.default_storage(name)
+    procs = [_worker(name, url, 4, env) for _ in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+    st = optuna.load_study(study_name=name, storage=make_storage(url))
+    done = [t for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(done) == 8
+    drawn = [t.params["magnets.cover_m"] for t in done if not t.user_attrs.get("baseline")]
+    assert len(set(drawn)) == len(drawn) == 7  # the baseline, then 7 distinct draws
+    # a resumed run does not repeat the first sample of the one before
+    for _ in range(2):
+        res = subprocess.run([sys.executable, "-m", "roach_design.cli", "study", "run", name, "--trials", "1",
+                              "--storage", url, "--no-confirm"], env=env, capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stderr
+    st = optuna.load_study(study_name=name, storage=make_storage(url))
+    drawn = [t.params["magnets.cover_m"] for t in st.trials if not t.user_attrs.get("baseline")]
+    assert len(set(drawn)) == len(drawn) == 9

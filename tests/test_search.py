@@ -35,6 +35,11 @@ kind = "random"
 "robot.body_width_m" = { choices = [0.04, 0.06] }
 "magnets.lateral_offset_m" = { choices = [0.01, 0.02] }
 "robot.k_rel" = { value = 9.74 }
+[baseline]
+"magnets.lateral_offset_m" = 0.01
+[confirm]
+top_k = 1
+episodes = 4
 """
 
 
@@ -45,7 +50,10 @@ def test_shipped_specs_load() -> None:
     real = load_spec("studies/magnets-and-tether.toml")
     searched = {p.path for p in real.space if not p.fixed}
     assert {"magnets.diameter_m", "magnets.lateral_offset_m", "magnets.cover_m",
-            "tether.front_anchor_x_m", "tether.max_tension_n", "arena.channel_width_m"} <= searched
+            "tether.front_anchor_x_m", "tether.max_tension_n"} <= searched
+    assert not any(p.startswith("arena.") for p in searched)  # the arena is the task, not searched
+    conditions = real.conditions(real.design({}))
+    assert len(conditions) == 9 and {d.arena.channel_width_m for d in conditions} == {0.12, 0.20, 0.30}
 
 
 @pytest.mark.parametrize("bad, key", [
@@ -111,14 +119,31 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
         uploaded = [json.loads(v)["filename"] for k, v in t.system_attrs.items() if k.startswith("artifacts:")]
         assert {"scene.xml", "build_sheet.md", "weights.npz"} <= set(uploaded)
 
+    assert st.trials[0].user_attrs["baseline"] and st.trials[0].params == load_spec(tiny_study).baseline_params()
     s = studies.status("tiny")
-    assert s["states"]["COMPLETE"] == len(complete) and s["best"][0]["trial"] in {t.number for t in complete}
+    assert s["states"]["COMPLETE"] == len(complete) and s["best"]["confirmed"] is False
+    with pytest.raises(StudyError, match="confirm"):  # screening alone is not a result
+        studies.export_best("tiny", tmp_path / "best")
+
+    res = studies.confirm("tiny", sampling_workers=0)
+    s = studies.status("tiny")
+    assert s["best"]["confirmed_episodes"] == 4 and 0 <= s["best"]["confirmed_success_rate"] <= 1
+    assert s["baseline"]["trial"] == 0 and len(s["improvement_ci95"]) == 2
+    assert s["improvement_ci95"][0] <= s["improvement"] <= s["improvement_ci95"][1]
+    assert {c["trial"] for c in s["confirmed"]} == {0, res["confirmed"][-1]["trial"]}  # baseline + top 1
+    rows = pd.read_parquet(studies.run_dir("tiny") / "results" / "confirmations")
+    screening_seeds = set(episodes["seed"])
+    assert not screening_seeds & set(rows["seed"])  # fresh seeds
+    per_design = rows.groupby("design_hash")["seed"].apply(tuple)
+    assert per_design.nunique() == 1 and rows["finetune_seed"].nunique() == 2  # paired, two fine-tune seeds
+    again = studies.confirm("tiny", sampling_workers=0)  # confirmed designs are not run twice
+    assert again["best"] == res["best"]
     out = studies.export_best("tiny", tmp_path / "best")[0]
     for f in ("scene.xml", "design.toml", "build_sheet.md", "evaluation.json", "policy/weights.npz"):
         assert (out / f).exists()
-    best = st.best_trial
-    assert Design.load(out / "design.toml").magnets.cover_m == pytest.approx(best.params["magnets.cover_m"])
-    assert json.loads((out / "evaluation.json").read_text())["trial"] == best.number
+    best = s["best"]
+    assert Design.load(out / "design.toml").magnets.cover_m == pytest.approx(best["params"]["magnets.cover_m"])
+    assert json.loads((out / "evaluation.json").read_text())["confirmed"]["trial"] == best["trial"]
 
 
 def test_cli_study_commands(tiny_study, tmp_path) -> None:
@@ -194,16 +219,16 @@ def test_a_truncated_base_policy_stops_run_before_any_trial(tiny_study, tmp_path
     w.write_bytes(w.read_bytes()[:100])
     with pytest.raises(StudyError, match="study.base_policy"):
         studies.run("trunc", 2, sampling_workers=0)
-    assert studies.load("trunc")[0].trials == []
+    assert all(t.state == optuna.trial.TrialState.WAITING for t in studies.load("trunc")[0].trials)  # none ran
 
 
 def test_export_best_refuses_when_the_policy_is_gone(tiny_study, tmp_path) -> None:
     import shutil
 
     studies.create("gone", tiny_study)
-    st = studies.run("gone", 2, sampling_workers=0)
-    best = max((t for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE), key=lambda t: t.values[0])
-    shutil.rmtree(studies.run_dir("gone") / "trials" / f"{best.number:06d}")
+    studies.run("gone", 2, sampling_workers=0)
+    studies.confirm("gone", sampling_workers=0)
+    shutil.rmtree(studies.run_dir("gone") / "confirm")
     with pytest.raises(StudyError, match="policy"):
         studies.export_best("gone", tmp_path / "best")
     assert not (tmp_path / "best").exists()

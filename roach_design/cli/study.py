@@ -11,7 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from roach_design.cli.common import PORT, SECONDS, TRIAL_WORKERS, TRIALS, WORKERS, Finite, out_dir_option
 from search.report import report
-from search.study import create, dashboard, export_best, run, run_dir, status, worker
+from search.study import confirm, create, dashboard, export_best, run, run_dir, status, worker
 
 
 @click.group()
@@ -75,8 +75,10 @@ def _stopped(name: str, storage: str | None) -> None:
               help="trial processes (1: one trial at a time on both cores)")
 @click.option("--timeout", type=SECONDS, default=None, help="stop starting trials after this many seconds")
 @click.option("--storage", default=None)
-def study_run(name, n_trials, workers, timeout, storage) -> None:
-    """Run trials with a live progress display; resumes a study where it stopped."""
+@click.option("--confirm/--no-confirm", "do_confirm", default=True, show_default=True,
+              help="end by confirming the top designs and the baseline on fresh seeds")
+def study_run(name, n_trials, workers, timeout, storage, do_confirm) -> None:
+    """Run trials with a live progress display, then confirm; resumes a study where it stopped."""
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # the progress display reports each trial
     prog = _Progress(n_trials) if workers <= 1 else None
     try:
@@ -85,8 +87,26 @@ def study_run(name, n_trials, workers, timeout, storage) -> None:
                 run(name, n_trials, workers, timeout, storage, prog)
         else:
             run(name, n_trials, workers, timeout, storage)
+        if do_confirm:
+            _confirm(name, storage)
     except KeyboardInterrupt:
         _stopped(name, storage)
+    _print_status(name, storage, False)
+
+
+def _confirm(name: str, storage: str | None) -> None:
+    with Progress(TextColumn("{task.description}"), TimeElapsedColumn(), transient=True) as p:
+        task = p.add_task("confirming")
+        confirm(name, storage, on_stage=lambda n, s: p.update(task, description=f"confirming trial {n}: {s}"))
+
+
+@study.command("confirm")
+@click.argument("name")
+@click.option("--storage", default=None)
+def study_confirm(name, storage) -> None:
+    """Re-run the top designs and the baseline on fresh seeds and fine-tune seeds (spec [confirm])."""
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    _confirm(name, storage)
     _print_status(name, storage, False)
 
 
@@ -114,10 +134,23 @@ def _print_status(name, storage, as_json) -> None:
         return
     click.echo(f"study {name} ({s['storage']}): {s['trials']} trials " + ", ".join(f"{k.lower()} {v}"
                                                                                   for k, v in s["states"].items()))
-    for b in s.get("best", []):
-        ci = b["success_ci95"] or [float("nan")] * 2
-        click.echo(f"  best #{b['trial']}: success {b['values'][0]:.1%} (95% CI {ci[0]:.1%} to {ci[1]:.1%})"
-                   + (f", secondary {b['values'][1]:.3g}" if len(b["values"]) > 1 else ""))
+    b = s.get("best")
+    if b and "confirmed_success_rate" in b:
+        ci, base, d = b["confirmed_ci95"], s["baseline"], s["improvement_ci95"]
+        click.echo(f"  confirmed best #{b['trial']}{' (the baseline)' if b['is_baseline'] else ''}: success "
+                   f"{b['confirmed_success_rate']:.1%} (95% CI {ci[0]:.1%} to {ci[1]:.1%}) over "
+                   f"{b['confirmed_episodes']} fresh episodes (screening {b['screening_success_rate']:.1%})")
+        bci = base["confirmed_ci95"]
+        click.echo(f"  baseline #{base['trial']}: {base['confirmed_success_rate']:.1%} (95% CI {bci[0]:.1%} to "
+                   f"{bci[1]:.1%}) on the same episodes")
+        verdict = "better" if d[0] > 0 else ("worse" if d[1] < 0 else "not distinguishable from the baseline")
+        click.echo(f"  best - baseline: {s['improvement']:+.1%} (paired 95% CI {d[0]:+.1%} to {d[1]:+.1%}, "
+                   f"McNemar p = {s['mcnemar_p']:.2g}): {verdict}")
+    elif b:
+        ci = b["screening_ci95"] or [float("nan")] * 2
+        click.echo(f"  best screened #{b['trial']} (not confirmed): {b['screening_success_rate']:.1%} "
+                   f"(95% CI {ci[0]:.1%} to {ci[1]:.1%}); 'study confirm {name}' decides")
+    if b:
         for k, v in b["params"].items():
             click.echo(f"      {k} = {v:.4g}" if isinstance(v, float) else f"      {k} = {v}")
     if "importances" in s:

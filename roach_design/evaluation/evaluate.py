@@ -82,8 +82,13 @@ def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
 
 def evaluate(actor: Actor, design: Design, scenario: str = "II", episodes: int = DEFAULT_EPISODES,
              seed: int = DEFAULT_SEED, horizon_s: float | None = None, start_xy: tuple[float, float] | None = None,
-             workers: int = 2, sampler: Sampler | None = None) -> EvalResult:
-    """Episode ``i`` starts from ``path_seed(seed, i)``; the obstacle is the design's own."""
+             workers: int = 2, sampler: Sampler | None = None,
+             conditions: list[Design] | None = None) -> EvalResult:
+    """Episode ``i`` starts from ``path_seed(seed, i)``; the obstacle is the design's own.
+
+    ``conditions``: the design in several arenas; episode ``i`` runs in condition
+    ``i % len(conditions)``, so every design meets the same conditions on the same seeds.
+    """
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise OptionError("--episodes", episodes, "an integer of at least 1")
     config = env_config_for(scenario, horizon_s, start_xy)
@@ -92,11 +97,19 @@ def evaluate(actor: Actor, design: Design, scenario: str = "II", episodes: int =
     own = sampler is None
     sampler = sampler or Sampler(design, config, n_workers=workers)
     try:
-        paths = sampler.episodes(actor, seeds, design=design, config=config)
+        conds = conditions or [design]
+        paths: list[Path] = [None] * len(seeds)  # type: ignore[list-item]
+        for c, cond in enumerate(conds):
+            idx = list(range(c, len(seeds), len(conds)))
+            for i, p in zip(idx, sampler.episodes(actor, [seeds[i] for i in idx], design=cond, config=config),
+                            strict=True):
+                paths[i] = p
     finally:
         if own:
             sampler.close()
-    name = obstacle_name(design)
+    conds = conditions or [design]
+    name = obstacle_name(design) if len(conds) == 1 else ", ".join(
+        f"{obstacle_name(d)} in {d.arena.channel_width_m:g} m" for d in conds)
     result = EvalResult(design, scenario, name, seed, paths)
     result.summary = {"scenario": scenario, "obstacle": name, "seed": seed,
                       "horizon_s": config.horizon_actions * CONTROL_DT_S, "design_hash": design.digest(),

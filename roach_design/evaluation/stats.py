@@ -14,3 +14,24 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def paired_difference(a: list[bool], b: list[bool], z: float = 1.959964) -> dict[str, float | list[float]]:
+    """Success of ``a`` minus ``b`` on the same episodes (same seeds, same order).
+
+    The interval is the normal one for a difference of paired proportions, with the
+    variance from the discordant pairs; ``mcnemar_p`` is McNemar's exact test (a binomial
+    test on the discordant pairs), the check a skeptical reader applies first.
+    """
+    from scipy.stats import binomtest
+
+    if len(a) != len(b) or not a:
+        raise ValueError("paired outcomes need the same, non-zero number of episodes")
+    n = len(a)
+    n10 = sum(bool(x) and not bool(y) for x, y in zip(a, b, strict=True))
+    n01 = sum(bool(y) and not bool(x) for x, y in zip(a, b, strict=True))
+    diff = (n10 - n01) / n
+    se = max(n10 + n01 - (n10 - n01) ** 2 / n, 0.0) ** 0.5 / n
+    p = binomtest(n10, n10 + n01, 0.5).pvalue if n10 + n01 else 1.0
+    return {"difference": diff, "ci95": [diff - z * se, diff + z * se], "mcnemar_p": float(p),
+            "a_only": n10, "b_only": n01, "episodes": n}

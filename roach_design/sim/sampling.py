@@ -112,11 +112,12 @@ class _Handler:
 
     def __call__(self, msg: tuple) -> Any:
         kind = msg[0]
-        if kind == "paths":  # collect whole paths until at least n actions
-            _, actor, n_actions, seeds = msg
-            env = self.env_for()
+        if kind == "paths":  # collect whole paths until at least n actions, path k in condition k % n
+            _, actor, n_actions, seeds, conditions, offset = msg
+            envs = [self.env_for(d, None, m) for d, m in conditions] if conditions else [self.env_for()]
             out, count, k = [], 0, 0
             while count < n_actions:
+                env = envs[(offset + k * BATCH_SHARDS) % len(envs)]
                 p = run_path(env, actor, seeds[k])
                 out.append(p)
                 count += p.length
@@ -182,10 +183,16 @@ class Sampler:
     tests and for callers that are already one of many processes.
     """
 
-    def __init__(self, design: Design, config: EnvConfig | None = None, n_workers: int = 2) -> None:
+    def __init__(self, design: Design, config: EnvConfig | None = None, n_workers: int = 2,
+                 conditions: list[Design] | None = None) -> None:
+        """``conditions``: the designs a TRPO batch is spread over (a design in several arenas);
+        default: ``design`` alone."""
         self.design, self.config = design, config or EnvConfig()
         self._models: dict[Design, mujoco.MjModel] = {}
         model = self.model_for(design)
+        self.conditions = list(conditions) if conditions else [design]
+        for d in self.conditions:
+            self.model_for(d)
         self._local = _Handler(design, self.config, model) if n_workers == 0 else None
         self.n_workers = max(1, n_workers)
         ctx = mp.get_context("spawn")  # no forked torch/OpenMP state in workers
@@ -231,7 +238,9 @@ class Sampler:
         """
         per = -(-n_actions // BATCH_SHARDS)
         max_paths = per  # a path has at least one action
-        msgs = [("paths", actor, per, [path_seed(seed, iteration, w, k) for k in range(max_paths)])
+        conds = None if self.conditions == [self.design] else \
+            [(d, None if d == self.design else self._models[d]) for d in self.conditions]
+        msgs = [("paths", actor, per, [path_seed(seed, iteration, w, k) for k in range(max_paths)], conds, w)
                 for w in range(BATCH_SHARDS)]
         return [p for chunk in self._call(msgs) for p in chunk]
 

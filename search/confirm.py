@@ -1,0 +1,136 @@
+"""Confirmation: screening picks candidates, fresh seeds decide.
+
+A trial's value is a screen (tens of episodes, one fine-tune seed, the episodes the
+sampler steered towards). The study's top ``confirm.top_k`` designs and the baseline are
+each fine-tuned again with ``confirm.finetune_seeds`` fresh seeds and evaluated on
+``confirm.episodes`` episodes whose seeds are disjoint from the screening's and the same
+for every design, so the best can be compared with the baseline episode by episode.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import optuna
+import pyarrow as pa
+
+from policies.checkpoint import load_actor
+from policies.finetune import fine_tune
+from roach_design.core.seeding import path_seed
+from roach_design.evaluation.evaluate import evaluate
+from roach_design.evaluation.stats import paired_difference, wilson_interval
+from roach_design.sim.sampling import Sampler
+from search.spec import StudySpec
+from search.store import _atomic_write
+
+CONFIRM_ATTR = "confirmations"  # study user attribute: design hash -> confirmation
+CONFIRM_SCHEMA = pa.schema([("trial", pa.int64()), ("design_hash", pa.string()), ("baseline", pa.bool_()),
+                            ("finetune_seed", pa.int64()), ("episode", pa.int32()), ("seed", pa.uint64()),
+                            ("success", pa.bool_()), ("outcome", pa.string())])
+
+
+def episode_seeds(spec: StudySpec, j: int) -> tuple[list[int], int]:
+    """(episode seeds, evaluation seed) after fine-tune seed ``j``: the same for every design,
+    and disjoint from the screening's ``path_seed(spec.seed, i)``."""
+    per = spec.confirm_episodes // spec.confirm_finetune_seeds
+    seed = path_seed(spec.confirm_seed, j) % (2**31)
+    return [path_seed(seed, i) for i in range(per)], seed
+
+
+def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampling_workers: int = 2,
+                   on_stage: Any = None) -> dict[str, Any]:
+    """Fine-tune ``params``'s design with each confirmation seed and evaluate it on fresh seeds."""
+    design = spec.design(params)
+    conditions = spec.conditions(design)
+    per = spec.confirm_episodes // spec.confirm_finetune_seeds
+    rows, successes = [], []
+    task0 = spec.finetune_task()
+    with Sampler(conditions[0], task0.env_config(), n_workers=sampling_workers, conditions=conditions) as sampler:
+        for j in range(spec.confirm_finetune_seeds):
+            ft_seed = spec.confirm_finetune_seed(j)
+            policy = folder / f"finetune-seed-{j}" / "policy"
+            if on_stage:
+                on_stage(f"fine-tune {j + 1}/{spec.confirm_finetune_seeds}")
+            if task0.iterations > 0:
+                fine_tune(spec.base_policy_dir, conditions[0], replace(task0, seed=ft_seed), policy, sampler=sampler)
+            else:
+                policy = spec.base_policy_dir
+            if on_stage:
+                on_stage(f"evaluate {j + 1}/{spec.confirm_finetune_seeds}")
+            _, eval_seed = episode_seeds(spec, j)
+            result = evaluate(load_actor(policy), conditions[0], spec.scenario, per, eval_seed, spec.horizon_s,
+                              sampler=sampler, conditions=conditions)
+            for i, p in enumerate(result.paths):
+                ok = "Success" in p.info.get("states", ())
+                successes.append(ok)
+                rows.append({"finetune_seed": ft_seed, "episode": j * per + i, "seed": p.seed, "success": ok,
+                             "outcome": p.info.get("outcome", "")})
+    n, k = len(successes), sum(successes)
+    return {"params": params, "design_hash": design.digest(), "successes": successes, "episodes": n,
+            "success_rate": k / n, "ci95": list(wilson_interval(k, n)), "rows": rows,
+            "policy": str(folder / "finetune-seed-0" / "policy") if task0.iterations > 0 else str(spec.base_policy_dir)}
+
+
+def candidates(study: optuna.Study, spec: StudySpec) -> list[optuna.trial.FrozenTrial]:
+    """The baseline trial and the top-k other completed designs by screening value (distinct designs)."""
+    done = [t for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))]
+    base = [t for t in done if t.user_attrs.get("baseline")]
+    ranked = sorted((t for t in done if not t.user_attrs.get("baseline")), key=lambda t: (-t.values[0], t.number))
+    seen = {t.user_attrs.get("design_hash") for t in base}
+    top = []
+    for t in ranked:
+        h = t.user_attrs.get("design_hash")
+        if h in seen:
+            continue
+        seen.add(h)
+        top.append(t)
+        if len(top) == spec.confirm_top_k:
+            break
+    return base[:1] + top
+
+
+def run_confirmation(study: optuna.Study, spec: StudySpec, run_dir: Path, sampling_workers: int = 2,
+                     on_stage: Any = None) -> dict[str, Any]:
+    """Confirm what is not confirmed yet; store each design's result and the comparison."""
+    done = dict(study.user_attrs.get(CONFIRM_ATTR, {}))
+    chosen = candidates(study, spec)
+    if not any(t.user_attrs.get("baseline") for t in chosen):
+        raise ValueError("the baseline trial has not completed; run the study first")
+    for t in chosen:
+        h = t.user_attrs["design_hash"]
+        if h in done:
+            continue
+        res = confirm_design(spec, dict(t.params), run_dir / "confirm" / h, sampling_workers,
+                             (lambda s, n=t.number: on_stage(n, s)) if on_stage else None)
+        rows = [{"trial": t.number, "design_hash": h, "baseline": bool(t.user_attrs.get("baseline")), **r}
+                for r in res.pop("rows")]
+        _atomic_write(pa.Table.from_pylist(rows, schema=CONFIRM_SCHEMA),
+                      run_dir / "results" / "confirmations" / f"part-{h}.parquet")
+        done[h] = {"trial": t.number, "baseline": bool(t.user_attrs.get("baseline")),
+                   "screening_success_rate": t.values[0], **res}
+        study.set_user_attr(CONFIRM_ATTR, done)  # after every design: an interrupted confirmation resumes
+    return summary(study)
+
+
+def summary(study: optuna.Study) -> dict[str, Any] | None:
+    """Best confirmed design, the baseline, and the paired improvement; None before confirmation."""
+    done = study.user_attrs.get(CONFIRM_ATTR, {})
+    base = next((c for c in done.values() if c["baseline"]), None)
+    if base is None or len(done) < 1:
+        return None
+    best = max(done.values(), key=lambda c: (c["success_rate"], c["baseline"], -c["trial"]))
+    paired = paired_difference(best["successes"], base["successes"])
+    strip = ("successes",)
+    return {"best": {k: v for k, v in best.items() if k not in strip},
+            "baseline": {k: v for k, v in base.items() if k not in strip},
+            "improvement": paired["difference"], "improvement_ci95": paired["ci95"],
+            "mcnemar_p": paired["mcnemar_p"],
+            "confirmed": [{k: v for k, v in c.items() if k not in strip}
+                          for c in sorted(done.values(), key=lambda c: c["trial"])]}
+
+
+def write_json(path: Path, data: Any) -> None:
+    path.write_text(json.dumps(data, indent=2, default=str) + "\n")
