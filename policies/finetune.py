@@ -43,6 +43,7 @@ class FineTuneTask:
     # succeed in 33-48% against the mean action's ~70%, so a batch would teach from a far
     # worse climber than the one evaluated. The fine-tune starts at most this noisy.
     exploration_std: float = 0.2
+    randomize: tuple[tuple[str, float, float], ...] = ()  # physics drawn per episode (EnvConfig.randomize)
 
     def __post_init__(self) -> None:
         for name, value, lo in (("iterations", self.iterations, 0), ("batch_actions", self.batch_actions, 1),
@@ -54,7 +55,8 @@ class FineTuneTask:
         self.env_config()  # scenario and horizon
 
     def env_config(self) -> EnvConfig:
-        last = replace(final_stage(self.curriculum).env_config(), terminate_on_success=False)
+        last = replace(final_stage(self.curriculum).env_config(), terminate_on_success=False,
+                       randomize=self.randomize)
         return env_config_for(self.scenario, self.horizon_s, base=last)
 
 

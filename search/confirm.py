@@ -62,7 +62,7 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
                 on_stage(f"evaluate {j + 1}/{spec.confirm_finetune_seeds}")
             _, eval_seed = episode_seeds(spec, j)
             result = evaluate(load_actor(policy), conditions[0], spec.scenario, per, eval_seed, spec.horizon_s,
-                              sampler=sampler, conditions=conditions)
+                              sampler=sampler, conditions=conditions, randomize=spec.randomize)
             for i, p in enumerate(result.paths):
                 ok = "Success" in p.info.get("states", ())
                 successes.append(ok)

@@ -97,7 +97,7 @@ class Objective:
                             return
                         res = evaluate(algo.actor(deterministic=True), conditions[0], spec.scenario,
                                        spec.pruner_episodes, spec.pruner_seed, spec.horizon_s, sampler=sampler,
-                                       conditions=conditions)
+                                       conditions=conditions, randomize=spec.randomize)
                         trial.report(res.summary["success_rate"], i)
                         if trial.should_prune():
                             raise optuna.TrialPruned(f"pruned after {i + 1} fine-tune iterations")
@@ -112,7 +112,7 @@ class Objective:
                 t2 = time.perf_counter()
                 actor = load_actor(policy_dir)
                 result = evaluate(actor, conditions[0], spec.scenario, spec.eval_episodes, spec.seed, spec.horizon_s,
-                                  sampler=sampler, conditions=conditions)
+                                  sampler=sampler, conditions=conditions, randomize=spec.randomize)
             timings["eval_s"] = time.perf_counter() - t2
             s = result.summary
             unstable = s["terminations"].get("unstable", 0) / s["episodes"]

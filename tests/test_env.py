@@ -11,6 +11,7 @@ import pytest
 
 from roach_design.bench import MECHANISM_START, premise_configs
 from roach_design.core.design import Design
+from roach_design.core.errors import OptionError
 from roach_design.evaluation.evaluate import evaluate, wilson_interval
 from roach_design.sim.env import ACT_DIM, OBS_DIM, ClimbEnv, EnvConfig, Outcome
 from roach_design.sim.obs import CONNECTIONS, INDEX, MAGNETS, OBSTACLE
@@ -198,3 +199,27 @@ def test_evaluate_command_is_deterministic_and_writes_its_files(tmp_path) -> Non
     bad = subprocess.run([sys.executable, "-m", "roach_design.cli", "evaluate", "--controller", "scripted",
                           "--scenario", "IV", "--episodes", "1"], capture_output=True, text=True, cwd=tmp_path)
     assert bad.returncode == 2 and "--scenario" in bad.stderr and "IV" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_randomized_physics_is_drawn_per_episode_and_applied() -> None:
+    import mujoco
+
+    ranges = (("floor_friction", 0.5, 0.9), ("magnet_strength", 0.5, 0.5), ("contact_timeconst_s", 0.004, 0.004))
+    nominal = ClimbEnv(Design(), EnvConfig(start="II", horizon_actions=5))
+    env = ClimbEnv(Design(), EnvConfig(start="II", horizon_actions=5, randomize=ranges))
+    forces, frictions = [], set()
+    for e in (nominal, env):
+        e.reset(seed=4)
+        for which in range(2):
+            e.ix.set_magnet(e.data, which, True)
+        mujoco.mj_forward(e.model, e.data)
+        forces.append(float(np.abs(e.data.actuator_force[np.concatenate(e.ix.magnets)]).sum()))
+    # the pull is half (the docked gap settles a few hundredths of a mm wider under the weaker pull)
+    assert forces[1] == pytest.approx(0.5 * forces[0], rel=0.03)
+    for s in range(5):
+        env.reset(seed=s)
+        frictions.add(round(float(env.model.geom_friction[env.ix.floor, 0]), 6))
+        assert 0.5 <= env.physics["floor_friction"] <= 0.9 and env.model.geom_solref[0, 0] == 0.004
+    assert len(frictions) == 5  # a new draw every episode, from the nominal model each time
+    with pytest.raises(OptionError, match="task.randomize.gravity"):
+        EnvConfig(randomize=(("gravity", 1.0, 2.0),))

@@ -94,3 +94,18 @@ def test_primitive_i_start_inside_a_wall_is_refused() -> None:
 
     with pytest.raises(OptionError, match="--start-y"):
         evaluate(ScriptedClimber(), Design(), "I", episodes=1, seed=0, start_xy=(-0.3, 0.1), workers=0)
+
+
+def test_several_conditions_share_the_episodes_round_robin() -> None:
+    """Episode i runs in condition i % n, on the seed it would have had alone."""
+    from roach_design.core.task import apply_obstacle
+    from roach_design.evaluation.evaluate import evaluate
+    from roach_design.sim.scripted import ScriptedClimber
+
+    conds = [apply_obstacle(Design(), "step:0.04"), apply_obstacle(Design(), "step:0.06")]
+    mixed = evaluate(ScriptedClimber(), conds[0], "II", 4, 3, 3.0, workers=0, conditions=conds)
+    alone = [evaluate(ScriptedClimber(), c, "II", 4, 3, 3.0, workers=0) for c in conds]
+    for i, p in enumerate(mixed.paths):
+        ref = alone[i % 2].paths[i]
+        assert p.seed == ref.seed and np.array_equal(p.rewards, ref.rewards)
+    assert "step:0.04 in" in mixed.summary["obstacle"] and "step:0.06 in" in mixed.summary["obstacle"]

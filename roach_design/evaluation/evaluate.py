@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -83,7 +83,8 @@ def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
 def evaluate(actor: Actor, design: Design, scenario: str = "II", episodes: int = DEFAULT_EPISODES,
              seed: int = DEFAULT_SEED, horizon_s: float | None = None, start_xy: tuple[float, float] | None = None,
              workers: int = 2, sampler: Sampler | None = None,
-             conditions: list[Design] | None = None) -> EvalResult:
+             conditions: list[Design] | None = None,
+             randomize: tuple[tuple[str, float, float], ...] = ()) -> EvalResult:
     """Episode ``i`` starts from ``path_seed(seed, i)``; the obstacle is the design's own.
 
     ``conditions``: the design in several arenas; episode ``i`` runs in condition
@@ -92,6 +93,8 @@ def evaluate(actor: Actor, design: Design, scenario: str = "II", episodes: int =
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise OptionError("--episodes", episodes, "an integer of at least 1")
     config = env_config_for(scenario, horizon_s, start_xy)
+    if randomize:
+        config = replace(config, randomize=randomize)
     check_start(design, config)
     seeds = [path_seed(seed, i) for i in range(episodes)]
     own = sampler is None

@@ -27,7 +27,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from mjcf_builder.physics import TIMESTEP_S
+from mjcf_builder.physics import SHELL_PRIORITY, TIMESTEP_S
 from mjcf_builder.runtime import BACK, FRONT, SceneIndex, has_warning, quat_to_euler
 from mjcf_builder.scene import compile_model
 from roach_design.core.design import MAGNET_PROUD_M, Design
@@ -83,6 +83,16 @@ REWARD_TERMS = {
 }
 
 
+# Physics drawn per episode (domain randomisation): name -> the widest range allowed. A
+# design that works only at one exact friction or magnet strength then loses.
+RANDOMIZABLE = {
+    "floor_friction": (0.2, 2.0),  # floor and step, against legs and shells (the paper: 1.0)
+    "shell_friction": (0.05, 1.0),  # shell-shell and leg-shell (assumed 0.3)
+    "magnet_strength": (0.3, 2.0),  # factor on the magnetostatic pull (grade and size tolerance)
+    "contact_timeconst_s": (0.002, 0.02),  # every contact's solref time constant (2 ms nominal)
+}
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Everything about an episode that is not the mechanism: start, reward, horizon."""
@@ -104,8 +114,15 @@ class EnvConfig:
     # Evaluation ends an episode on success; training keeps going, so that reaching the
     # top is not cut short of the rewards it earns there (forward running, height).
     terminate_on_success: bool = True
+    randomize: tuple[tuple[str, float, float], ...] = ()  # (name in RANDOMIZABLE, low, high) per episode
 
     def __post_init__(self) -> None:
+        for name, lo, hi in self.randomize:
+            if name not in RANDOMIZABLE:
+                raise OptionError(f"task.randomize.{name}", [lo, hi], f"one of {', '.join(RANDOMIZABLE)}")
+            a, b = RANDOMIZABLE[name]
+            if not (math.isfinite(lo) and math.isfinite(hi) and a <= lo <= hi <= b):
+                raise OptionError(f"task.randomize.{name}", [lo, hi], f"[low, high] with {a:g} <= low <= high <= {b:g}")
         if self.start not in (*STARTS, MIX):
             raise OptionError("start", self.start, f"one of {', '.join((*STARTS, MIX))}")
         if self.reward not in REWARD_TERMS:
@@ -180,6 +197,9 @@ class ClimbEnv:
         self._engaged_pull_n = ENGAGED_FRACTION * self.ix.magnet_pull(0.0)
         self._front_geoms = self._robot_geom_ids(FRONT)
         self._rng = stream_rng(seed, ENV_STREAM) if seed is not None else np.random.default_rng()
+        self._nominal = {"friction": self.model.geom_friction.copy(), "solref": self.model.geom_solref.copy(),
+                         "gain": self.model.actuator_gainprm.copy(), "force": self.model.actuator_forcerange.copy()}
+        self.physics: dict[str, float] = {}
         self._terms = self.config.enabled_terms
         self._t = 0
         self._states: list[Outcome] = []
@@ -199,6 +219,7 @@ class ClimbEnv:
         self._lateral_count = 0
         self._t = 0
         self._states: list[Outcome] = []
+        self._randomize()
         start = self.config.start
         if start == MIX:
             start = STARTS[int(self._rng.integers(len(STARTS)))]
@@ -397,6 +418,28 @@ class ClimbEnv:
         return o
 
     # --- initial states -------------------------------------------------------------
+    def _randomize(self) -> None:
+        """Draw this episode's physics (the config's ranges) onto the model, from the nominal values."""
+        if not self.config.randomize:
+            return
+        m, nom = self.model, self._nominal
+        m.geom_friction[:] = nom["friction"]
+        m.geom_solref[:] = nom["solref"]
+        m.actuator_gainprm[:] = nom["gain"]
+        m.actuator_forcerange[:] = nom["force"]
+        self.physics = {name: float(self._rng.uniform(lo, hi)) for name, lo, hi in self.config.randomize}
+        for name, v in self.physics.items():
+            if name == "floor_friction":
+                m.geom_friction[[g for g in (self.ix.floor, self.ix.obstacle) if g >= 0], 0] = v
+            elif name == "shell_friction":
+                m.geom_friction[m.geom_priority == SHELL_PRIORITY, 0] = v
+            elif name == "magnet_strength":
+                ids = np.concatenate([np.asarray(i) for i in self.ix.magnets])
+                m.actuator_gainprm[ids, :2] = nom["gain"][ids, :2] * v
+                m.actuator_forcerange[ids] = nom["force"][ids] * v
+            elif name == "contact_timeconst_s":
+                m.geom_solref[:, 0] = v
+
     def _start_state(self, start: str) -> None:
         c, rng, ix, d = self.config, self._rng, self.ix, self.data
         z0 = self.design.robot.leg_length_m + 0.001
