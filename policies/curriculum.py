@@ -39,6 +39,7 @@ class Stage:
     imitation_obstacles: tuple[str, ...] = ()  # e.g. ("step:0.05", "slope:20"); empty: the stage's own
     height_weight: float = RewardWeights.height  # weight of R4's z terms (metres); see curriculum.toml
     yaw_weight: float = RewardWeights.yaw  # p of R3
+    success_pays_horizon: bool = False  # see EnvConfig: success ends a training episode with its value
 
     def design(self, base: Design) -> Design:
         return base.replace(**{
@@ -51,7 +52,8 @@ class Stage:
         weights = RewardWeights(height=self.height_weight, yaw=self.yaw_weight)
         return EnvConfig(start=self.start, reward=self.reward, connections=self.connections,
                          horizon_actions=self.horizon_actions, weights=weights,
-                         terminate_on_success=self.kind == "imitate")
+                         terminate_on_success=self.kind == "imitate" or self.success_pays_horizon,
+                         success_pays_horizon=self.success_pays_horizon)
 
     def plateaued(self, returns: list[float]) -> bool:
         w = self.plateau_window

@@ -55,8 +55,8 @@ class FineTuneTask:
         self.env_config()  # scenario and horizon
 
     def env_config(self) -> EnvConfig:
-        last = replace(final_stage(self.curriculum).env_config(), terminate_on_success=False,
-                       randomize=self.randomize)
+        stage = final_stage(self.curriculum).env_config()
+        last = replace(stage, terminate_on_success=stage.success_pays_horizon, randomize=self.randomize)
         return env_config_for(self.scenario, self.horizon_s, base=last)
 
 

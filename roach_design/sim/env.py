@@ -114,6 +114,11 @@ class EnvConfig:
     # Evaluation ends an episode on success; training keeps going, so that reaching the
     # top is not cut short of the rewards it earns there (forward running, height).
     terminate_on_success: bool = True
+    # Training: success ends the episode and pays this step's reward for every step left to
+    # the horizon, the value of staying on top. Without it, a 30 s episode that climbs and
+    # one that sits pitched up against the step earn about the same, while a climb risks a
+    # flip that ends the episode: TRPO learned to stop climbing (batch success 17% -> 5%).
+    success_pays_horizon: bool = False
     randomize: tuple[tuple[str, float, float], ...] = ()  # (name in RANDOMIZABLE, low, high) per episode
 
     def __post_init__(self) -> None:
@@ -269,6 +274,9 @@ class ClimbEnv:
         terminated = self.state in ABSORBING and (
             self.state != Outcome.SUCCESS or self.config.terminate_on_success)
         truncated = not terminated and self._t >= self.config.horizon_actions
+        if terminated and self.state == Outcome.SUCCESS and self.config.success_pays_horizon:
+            terms["success_remainder"] = reward * (self.config.horizon_actions - self._t)
+            reward += terms["success_remainder"]
         info.update(reward_terms=terms, outcome=str(self.state), magnets=self._magnets_on.tolist(),
                     tether_attached=ix.tether_attached(), time_s=self._t * CONTROL_DT_S)
         if terminated or truncated:
