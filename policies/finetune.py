@@ -1,8 +1,9 @@
 """The per-design fine-tune: one task definition that a study trial and ``train finetune`` share.
 
-A fine-tune continues the curriculum's last stage (its reward, weights and connection
-rules, no stop at the top so the rewards earned up there count) on the trial's design,
-from the scenario's start, for a few TRPO iterations.
+A fine-tune continues the curriculum's last stage (its reward, weights, connection rules
+and success rule: reaching the top ends an episode with the value of staying there) on
+the trial's design, from the scenario's start, for a few TRPO iterations, with the base
+policy's normaliser frozen and its exploration noise capped.
 """
 
 from __future__ import annotations
