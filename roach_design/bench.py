@@ -72,15 +72,146 @@ def bench_trpo(workers: int = 2, seed: int = 0) -> dict[str, Any]:
             "actions": stats["actions"], "torch_threads": torch.get_num_threads()}
 
 
+class _GymEnv:
+    """A Gymnasium env as LocalSampler wants it: float32 observations, actions in [-1, 1]."""
+
+    def __init__(self, env_id: str) -> None:
+        import gymnasium as gym
+
+        self.env = gym.make(env_id)
+        self.obs_dim = self.env.observation_space.shape[0]
+        self.act_dim = self.env.action_space.shape[0]
+        self.high = np.asarray(self.env.action_space.high, np.float32)
+
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict]:
+        obs, info = self.env.reset(seed=None if seed is None else seed % 2**31)
+        return np.asarray(obs, np.float32), info
+
+    def step(self, a: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, r, term, trunc, info = self.env.step(np.clip(a, -1, 1) * self.high)
+        return np.asarray(obs, np.float32), float(r), bool(term), bool(trunc), info
+
+
+def _gym_return(act: Any, env: _GymEnv, episodes: int, seed: int) -> float:
+    total = []
+    for k in range(episodes):
+        obs, _ = env.reset(seed=seed + 10_000 + k)
+        ret, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, _ = env.step(act(obs))
+            ret += r
+            done = term or trunc
+        total.append(ret)
+    return float(np.mean(total))
+
+
+def bench_trpo_gym(env_id: str = "InvertedDoublePendulum-v5", steps: int = 100_000, seeds: int = 3,
+                   eval_episodes: int = 10) -> dict[str, Any]:
+    """This project's TRPO beside sb3-contrib's on a public task, same budget and settings:
+    batch 2048, discount 0.99, GAE lambda 0.95, KL 0.01, 15 CG steps, a 64-64 network, a
+    critic fitted 10 epochs of minibatches of 128 (sb3-contrib's defaults). Mean return of
+    the deterministic policy over ``eval_episodes`` after ``steps`` steps, and wall time."""
+    from sb3_contrib import TRPO as PeerTRPO
+
+    from policies.trpo import LocalSampler
+
+    torch.set_num_threads(1)
+    cfg = dict(batch_actions=2048, discount=0.99, gae_lambda=0.95, max_kl=0.01, cg_iters=15, cg_damping=0.1,
+               value_lr=1e-3, value_epochs=10, value_minibatch=128, init_log_std=0.0, fisher_subsample=1)
+    rows = []
+    for seed in range(seeds):
+        env = _GymEnv(env_id)
+        algo = TRPO(env.obs_dim, env.act_dim, TRPOConfig(seed=seed, **cfg))
+        algo.critic_trained = True  # sb3-contrib starts from an unfitted critic too: the same start
+        sampler, t0 = LocalSampler(env), time.perf_counter()
+        while algo.iteration * cfg["batch_actions"] < steps:
+            algo.train_iteration(sampler).pop("_paths")
+        ours_s = time.perf_counter() - t0
+        actor = algo.actor(deterministic=True)
+        ours = _gym_return(actor.act, env, eval_episodes, seed)
+        peer_env = _GymEnv(env_id)
+        model = PeerTRPO("MlpPolicy", peer_env.env, n_steps=2048, gamma=0.99, gae_lambda=0.95, target_kl=0.01,
+                         cg_max_steps=15, cg_damping=0.1, n_critic_updates=10, batch_size=128, learning_rate=1e-3,
+                         seed=seed, device="cpu", verbose=0)
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=steps)
+        peer_s = time.perf_counter() - t0
+        def peer_act(o: np.ndarray, m: Any = model, high: np.ndarray = peer_env.high) -> np.ndarray:
+            return m.predict(o, deterministic=True)[0] / high
+
+        peer = _gym_return(peer_act, peer_env, eval_episodes, seed)
+        rows.append({"seed": seed, "ours_return": ours, "ours_s": ours_s, "peer_return": peer, "peer_s": peer_s})
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("ours_return", "ours_s", "peer_return", "peer_s")}
+    return {"env": env_id, "steps": steps, "seeds": rows, **mean,
+            "return_ratio": mean["ours_return"] / mean["peer_return"] if mean["peer_return"] else None,
+            "time_ratio": mean["ours_s"] / mean["peer_s"]}
+
+
 def bench_trial(spec_path: str) -> dict[str, Any]:
-    """One real trial of a spec in a throw-away study: where a trial's time goes."""
+    """One real trial of a spec in a throw-away study, then the confirmation of one design:
+    where a trial's time goes, and confirmed designs per hour."""
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     with studies.temporary_runs():
         studies.create("bench", spec_path)
-        t = studies.run("bench", 1).trials[0]
+        t = studies.run("bench", 1).trials[0]  # the baseline, screened
         times = t.user_attrs.get("timings_s", {})
+        t0 = time.perf_counter()
+        studies.confirm("bench")  # the baseline alone: one design's confirmation
+        confirm_s = time.perf_counter() - t0
     total = times.get("total_s", float("nan"))
-    return {**times, "state": t.state.name, "trials_per_hour": 3600.0 / total, "value": t.values}
+    return {**times, "state": t.state.name, "trials_per_hour": 3600.0 / total, "value": t.values,
+            "confirm_s": confirm_s, "confirmed_designs_per_hour": 3600.0 / confirm_s}
+
+
+def load_panel(path: str | Path) -> list[tuple[str, Design]]:
+    """``studies/panel.toml``: named designs, each a set of flat design fields over the defaults."""
+    from roach_design.core.design import read_toml
+    from roach_design.core.errors import SpecError
+
+    data = read_toml(path, "--panel", SpecError)
+    rows = data.get("design")
+    if not isinstance(rows, list) or not rows:
+        raise SpecError("--panel", str(path), "a file of [[design]] tables, each with a name")
+    out = []
+    for i, row in enumerate(rows):
+        if not isinstance(row, dict) or not isinstance(row.get("name"), str):
+            raise SpecError(f"design[{i}].name", row, "a name for every design")
+        fields = {k: v for k, v in row.items() if k != "name"}
+        try:
+            out.append((row["name"], Design().replace(**fields)))
+        except UserError as exc:
+            raise SpecError(f"design[{i}].{exc.path}", exc.value, exc.allowed) from None
+    return out
+
+
+def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, seed: int = 0,
+                   workers: int = 2) -> dict[str, Any]:
+    """Zero-shot vs fine-tuned (exactly a trial's fine-tune) on each panel design, paired on the
+    same episodes: the difference, its interval, McNemar's p, and the seconds per fine-tune."""
+    from policies.checkpoint import load_actor
+    from policies.finetune import FineTuneTask, fine_tune
+
+    task = FineTuneTask()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, design in load_panel(panel):
+            with Sampler(design, task.env_config(), n_workers=workers) as sampler:
+                zero = evaluate(load_actor(policy), design, "full", episodes, seed, sampler=sampler)
+                t0 = time.perf_counter()
+                fine_tune(policy, design, task, Path(tmp) / name, sampler=sampler)
+                ft_s = time.perf_counter() - t0
+                tuned = evaluate(load_actor(Path(tmp) / name), design, "full", episodes, seed, sampler=sampler)
+            a = ["Success" in p.info.get("states", ()) for p in tuned.paths]
+            b = ["Success" in p.info.get("states", ()) for p in zero.paths]
+            paired = paired_difference(a, b)
+            rows.append({"design": name, "zero_shot": sum(b) / episodes, "fine_tuned": sum(a) / episodes,
+                         "difference": paired["difference"], "ci95": paired["ci95"], "mcnemar_p": paired["mcnemar_p"],
+                         "finetune_s": ft_s})
+    mean_diff = float(np.mean([r["difference"] for r in rows]))
+    worse = [r["design"] for r in rows if r["ci95"][1] < 0]
+    return {"policy": str(policy), "episodes": episodes, "seed": seed, "finetune": task.__dict__, "designs": rows,
+            "mean_difference": mean_diff, "significantly_worse": worse,
+            "max_finetune_s": max(r["finetune_s"] for r in rows)}
 
 
 def bench_scale(spec_path: str, trials: int = 4) -> dict[str, Any]:
@@ -101,27 +232,46 @@ def bench_scale(spec_path: str, trials: int = 4) -> dict[str, Any]:
     return out
 
 
-def bench_pruning(spec_path: str, trials: int = 8, good: float = 0.5) -> dict[str, Any]:
-    """The same study with the spec's pruner and with none: trials and good designs per hour."""
+def bench_pruning(spec_path: str, trials: int = 30, top: int = 3) -> dict[str, Any]:
+    """The spec with a median pruner (on the policy's mean over >= 20 episodes), then every
+    pruned design run to the end: how many would have been in the top ``top``, and the
+    trials per hour that pruning bought."""
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     text = Path(spec_path).read_text()
-    out: dict[str, Any] = {"trials": trials, "good_threshold": good}
+    pruner = '[pruner]\nkind = "median"\nn_startup_trials = 5\nn_warmup_steps = 1\nepisodes = 20\n'
+    text = re.sub(r"\[pruner\][^\[]*", "", text, flags=re.S) + "\n" + pruner
     with studies.temporary_runs(), tempfile.TemporaryDirectory() as tmp:
-        for label, kind in (("on", None), ("off", "none")):
-            spec = Path(tmp) / f"{label}.toml"
-            spec.write_text(text if kind is None else re.sub(r'(\[pruner\][^\[]*?kind\s*=\s*)"[^"]*"',
-                                                             rf'\g<1>"{kind}"', text, flags=re.S))
-            studies.create(f"prune-{label}", spec)
-            t0 = time.perf_counter()
-            st = studies.run(f"prune-{label}", trials)
-            hours = (time.perf_counter() - t0) / 3600.0
-            done = [t for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE]
-            n_good = sum(t.values[0] >= good for t in done)
-            out[label] = {"trials_per_hour": trials / hours, "complete": len(done),
-                          "pruned": sum(t.state == optuna.trial.TrialState.PRUNED for t in st.trials),
-                          "good_designs": n_good, "good_designs_per_hour": n_good / hours}
-    out["trials_per_hour_ratio"] = out["on"]["trials_per_hour"] / out["off"]["trials_per_hour"]
-    return out
+        spec = Path(tmp) / "pruned.toml"
+        spec.write_text(text)
+        studies.create("pruned", spec)
+        t0 = time.perf_counter()
+        st = studies.run("pruned", trials)
+        pruned_s = time.perf_counter() - t0
+        full = {t.number: t.values[0] for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE}
+        pruned = [t for t in st.trials if t.state == optuna.trial.TrialState.PRUNED]
+        rerun_s = 0.0
+        if pruned:  # the same designs to the end, in a study that never prunes
+            spec_off = Path(tmp) / "off.toml"
+            spec_off.write_text(re.sub(r'(\[pruner\][^\[]*?kind\s*=\s*)"[^"]*"', r'\g<1>"none"', text, flags=re.S))
+            studies.create("rerun", spec_off)
+            again, _ = studies.load("rerun")
+            for t in pruned:
+                again.enqueue_trial(t.params, user_attrs={"pruned_as": t.number})
+            t1 = time.perf_counter()
+            again = studies.run("rerun", len(pruned) + 1)  # the baseline first, then the pruned designs
+            rerun_s = time.perf_counter() - t1
+            for t in again.trials:
+                if "pruned_as" in t.user_attrs and t.state == optuna.trial.TrialState.COMPLETE:
+                    full[t.user_attrs["pruned_as"]] = t.values[0]
+    ranked = sorted(full, key=lambda n: -full[n])[:top]
+    lost = [n for n in ranked if n in {t.number for t in pruned}]
+    hours = pruned_s / 3600.0
+    unpruned_hours = (pruned_s + rerun_s) / 3600.0
+    return {"trials": trials, "pruned": len(pruned), "pruned_in_top": lost, "top": top,
+            "top_designs": {n: full[n] for n in ranked},
+            "trials_per_hour_with_pruning": trials / hours,
+            "trials_per_hour_estimate_without": trials / unpruned_hours if unpruned_hours else None,
+            "note": "top by full-budget screening value (each pruned design re-run to the end)"}
 
 
 def bench_contacts(episodes: int = 20, seed: int = 0, design: Design | None = None) -> dict[str, Any]:

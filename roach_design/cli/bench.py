@@ -11,6 +11,7 @@ from roach_design.bench import (
     BATCH_TARGET_S,
     RATIO_TARGET,
     bench_contacts,
+    bench_finetune,
     bench_mechanism,
     bench_premise,
     bench_pruning,
@@ -18,8 +19,9 @@ from roach_design.bench import (
     bench_sim,
     bench_trial,
     bench_trpo,
+    bench_trpo_gym,
 )
-from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS, Finite
+from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS
 
 
 @click.group()
@@ -49,9 +51,29 @@ def bench_sim_cmd(actions: int, workers: int, seed: int, as_json: bool) -> None:
 @bench.command("trpo")
 @click.option("--workers", default=2, show_default=True, type=WORKERS)
 @click.option("--seed", default=0, show_default=True, type=SEED)
+@click.option("--gym", "gym_id", default=None, help="a Gymnasium task, e.g. InvertedDoublePendulum-v5: "
+              "this TRPO beside sb3-contrib's (pip install '.[peer]')")
+@click.option("--steps", default=100_000, show_default=True, type=click.IntRange(2048, 10_000_000))
+@click.option("--seeds", default=3, show_default=True, type=click.IntRange(1, 20))
 @click.option("--json", "as_json", is_flag=True)
-def bench_trpo_cmd(workers: int, seed: int, as_json: bool) -> None:
-    """One TRPO iteration on our environment: sampling time vs update time."""
+def bench_trpo_cmd(workers: int, seed: int, gym_id: str | None, steps: int, seeds: int, as_json: bool) -> None:
+    """One TRPO iteration on our environment (sampling vs update time), or --gym: against sb3-contrib."""
+    if gym_id:
+        try:
+            import gymnasium  # noqa: F401
+            import sb3_contrib  # noqa: F401
+        except ImportError as exc:
+            raise click.UsageError(f"--gym needs the optional peer packages ({exc.name}): pip install '.[peer]'") from None
+        res = bench_trpo_gym(gym_id, steps, seeds)
+        if as_json:
+            click.echo(json.dumps(res))
+            return
+        for r in res["seeds"]:
+            click.echo(f"seed {r['seed']}: ours {r['ours_return']:8.1f} in {r['ours_s']:5.0f} s   "
+                       f"sb3-contrib {r['peer_return']:8.1f} in {r['peer_s']:5.0f} s")
+        click.echo(f"mean: ours {res['ours_return']:.1f}, sb3-contrib {res['peer_return']:.1f} (ratio "
+                   f"{res['return_ratio']:.2f}, target >= 0.9); wall time ratio {res['time_ratio']:.2f} (target <= 1)")
+        return
     res = bench_trpo(workers, seed)
     if as_json:
         click.echo(json.dumps(res))
@@ -71,6 +93,35 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
         return
     click.echo(f"build {res['build_s']:.1f} s, fine-tune {res['finetune_s']:.1f} s, evaluation {res['eval_s']:.1f} s:"
                f" {res['total_s']:.1f} s a trial, {res['trials_per_hour']:.0f} trials/hour (target <= 90 s)")
+    click.echo(f"confirmation of one design {res['confirm_s']:.0f} s: {res['confirmed_designs_per_hour']:.1f} "
+               "confirmed designs/hour")
+
+
+@bench.command("finetune")
+@click.option("--panel", default="studies/panel.toml", show_default=True, type=click.Path(dir_okay=False))
+@click.option("--policy", "policy_dir", default="policies/base", show_default=True, type=click.Path())
+@click.option("--episodes", default=200, show_default=True, type=EPISODES)
+@click.option("--seed", default=0, show_default=True, type=SEED)
+@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@click.option("--json", "as_json", is_flag=True)
+def bench_finetune_cmd(panel, policy_dir, episodes, seed, workers, as_json) -> None:
+    """Does the per-design fine-tune help? Zero-shot vs fine-tuned on a panel of designs, paired."""
+    from policies.checkpoint import check
+    from roach_design.bench import load_panel
+
+    load_panel(panel)
+    check(policy_dir)
+    res = bench_finetune(panel, policy_dir, episodes, seed, workers)
+    if as_json:
+        click.echo(json.dumps(res))
+        return
+    click.echo(f"{'design':<22} {'zero-shot':>9} {'tuned':>7} {'diff':>7}  {'paired 95% CI':<17} {'p':>7} {'s':>5}")
+    for r in res["designs"]:
+        click.echo(f"{r['design']:<22} {r['zero_shot']:9.1%} {r['fine_tuned']:7.1%} {r['difference']:+7.1%}  "
+                   f"{r['ci95'][0]:+.1%} to {r['ci95'][1]:+.1%}  {r['mcnemar_p']:7.3f} {r['finetune_s']:5.0f}")
+    click.echo(f"mean difference {res['mean_difference']:+.1%} (target >= +5 points), significantly worse: "
+               f"{', '.join(res['significantly_worse']) or 'none'}; slowest fine-tune {res['max_finetune_s']:.0f} s "
+               f"(target <= 60 s)")
 
 
 @bench.command("scale")
@@ -89,12 +140,14 @@ def bench_scale_cmd(spec_path: str, trials: int, as_json: bool) -> None:
 
 @bench.command("pruning")
 @click.option("--spec", "spec_path", default="studies/quickstart.toml", show_default=True)
-@click.option("--trials", default=8, show_default=True, type=TRIALS)
-@click.option("--good", default=0.5, show_default=True, type=Finite(0.0, 1.0),
-              help="success rate that makes a design good")
-def bench_pruning_cmd(spec_path: str, trials: int, good: float) -> None:
-    """Pruning on vs off: trials per hour and good designs per hour, same spec and seed."""
-    click.echo(json.dumps(bench_pruning(spec_path, trials, good), indent=1))
+@click.option("--trials", default=30, show_default=True, type=TRIALS)
+@click.option("--top", default=3, show_default=True, type=click.IntRange(1, 100))
+def bench_pruning_cmd(spec_path: str, trials: int, top: int) -> None:
+    """Would pruning have thrown away a top design? Every pruned design re-run to the end."""
+    from search.spec import load_spec
+
+    load_spec(spec_path)
+    click.echo(json.dumps(bench_pruning(spec_path, trials, top), indent=1))
 
 
 @bench.command("contacts")
