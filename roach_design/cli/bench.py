@@ -63,7 +63,8 @@ def bench_trpo_cmd(workers: int, seed: int, gym_id: str | None, steps: int, seed
             import gymnasium  # noqa: F401
             import sb3_contrib  # noqa: F401
         except ImportError as exc:
-            raise click.UsageError(f"--gym needs the optional peer packages ({exc.name}): pip install '.[peer]'") from None
+            need = f"--gym needs the optional peer packages ({exc.name}): pip install '.[peer]'"
+            raise click.UsageError(need) from None
         res = bench_trpo_gym(gym_id, steps, seeds)
         if as_json:
             click.echo(json.dumps(res))
