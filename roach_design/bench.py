@@ -13,10 +13,12 @@ import numpy as np
 import optuna
 import torch
 
+from policies.checkpoint import load_actor
+from policies.finetune import FineTuneTask, fine_tune
 from policies.networks import GaussianMLPPolicy, PolicySnapshot, RunningNorm
-from policies.trpo import TRPO, TRPOConfig
-from roach_design.core.design import Design
-from roach_design.core.errors import UserError
+from policies.trpo import TRPO, LocalSampler, TRPOConfig
+from roach_design.core.design import Design, read_toml
+from roach_design.core.errors import SpecError, UserError
 from roach_design.core.seeding import path_seed
 from roach_design.evaluation.evaluate import evaluate
 from roach_design.evaluation.stats import paired_difference, wilson_interval
@@ -113,7 +115,6 @@ def bench_trpo_gym(env_id: str = "InvertedDoublePendulum-v5", steps: int = 100_0
     the deterministic policy over ``eval_episodes`` after ``steps`` steps, and wall time."""
     from sb3_contrib import TRPO as PeerTRPO
 
-    from policies.trpo import LocalSampler
 
     torch.set_num_threads(1)
     cfg = dict(batch_actions=2048, discount=0.99, gae_lambda=0.95, max_kl=0.01, cg_iters=15, cg_damping=0.1,
@@ -165,8 +166,6 @@ def bench_trial(spec_path: str) -> dict[str, Any]:
 
 def load_panel(path: str | Path) -> list[tuple[str, Design]]:
     """``studies/panel.toml``: named designs, each a set of flat design fields over the defaults."""
-    from roach_design.core.design import read_toml
-    from roach_design.core.errors import SpecError
 
     data = read_toml(path, "--panel", SpecError)
     rows = data.get("design")
@@ -188,8 +187,6 @@ def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, s
                    workers: int = 2) -> dict[str, Any]:
     """Zero-shot vs fine-tuned (exactly a trial's fine-tune) on each panel design, paired on the
     same episodes: the difference, its interval, McNemar's p, and the seconds per fine-tune."""
-    from policies.checkpoint import load_actor
-    from policies.finetune import FineTuneTask, fine_tune
 
     task = FineTuneTask()
     rows = []

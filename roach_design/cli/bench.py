@@ -6,6 +6,7 @@ import json
 
 import click
 
+from policies.checkpoint import check
 from policies.trpo import TRPOConfig
 from roach_design.bench import (
     BATCH_TARGET_S,
@@ -20,8 +21,10 @@ from roach_design.bench import (
     bench_trial,
     bench_trpo,
     bench_trpo_gym,
+    load_panel,
 )
 from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS
+from search.spec import load_spec
 
 
 @click.group()
@@ -107,8 +110,6 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
 @click.option("--json", "as_json", is_flag=True)
 def bench_finetune_cmd(panel, policy_dir, episodes, seed, workers, as_json) -> None:
     """Does the per-design fine-tune help? Zero-shot vs fine-tuned on a panel of designs, paired."""
-    from policies.checkpoint import check
-    from roach_design.bench import load_panel
 
     load_panel(panel)
     check(policy_dir)
@@ -145,8 +146,6 @@ def bench_scale_cmd(spec_path: str, trials: int, as_json: bool) -> None:
 @click.option("--top", default=3, show_default=True, type=click.IntRange(1, 100))
 def bench_pruning_cmd(spec_path: str, trials: int, top: int) -> None:
     """Would pruning have thrown away a top design? Every pruned design re-run to the end."""
-    from search.spec import load_spec
-
     load_spec(spec_path)
     click.echo(json.dumps(bench_pruning(spec_path, trials, top), indent=1))
 
