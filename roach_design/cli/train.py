@@ -41,11 +41,13 @@ def train() -> None:
 @click.option("--batch", "batch_actions", default=TRPOConfig.batch_actions, show_default=True, type=BATCH,
               help="actions per TRPO batch")
 @click.option("--init-log-std", default=TRPOConfig.init_log_std, show_default=True, type=Finite(-10.0, 2.0))
+@click.option("--max-kl", default=TRPOConfig.max_kl, show_default=True, type=Finite(0.0, 1.0, low_open=True),
+              help="TRPO's trust region (mean KL per update)")
 @click.option("--select/--no-select", default=True, show_default=True,
               help="end by keeping the stage whose policy climbs best on validation episodes")
 @click.option("--init", "init_dir", type=click.Path(file_okay=False), default=None,
               help="start from this checkpoint (e.g. a behaviour clone) instead of the imitation stages")
-def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, select, init_dir) -> None:
+def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, max_kl, select, init_dir) -> None:
     """Run (or resume) the curriculum; per-iteration log in OUT/log.parquet."""
     console = Console(stderr=True)
     stages = load_curriculum(curriculum)  # a bad file is refused before any work
@@ -65,7 +67,7 @@ def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_s
                       f"{row['success_estimate']:5.1%}  kl {row['kl']:.3f}  "
                       f"{row['sample_s'] + row['update_s']:4.1f} s/it  left <= {row['time_left_s'] / 60:5.1f} min")
 
-    cfg = TRPOConfig(seed=seed, batch_actions=batch_actions, init_log_std=init_log_std)
+    cfg = TRPOConfig(seed=seed, batch_actions=batch_actions, init_log_std=init_log_std, max_kl=max_kl)
     train_base(out_dir, curriculum, cfg, workers=workers, progress=show, init=init_dir)
     if select and not read_meta(out_dir).get("curriculum_complete"):
         select_stage(out_dir, stages, workers=workers)
