@@ -225,8 +225,8 @@ def _requeue_interrupted(study: optuna.Study) -> None:
     again = [t for t in trials if t.state == optuna.trial.TrialState.FAIL and t.params
              and (t.user_attrs.get("interrupted") or not t.user_attrs.get("fail_reason"))
              and t.number not in retried and retry_of(t) is None]
-    for t in again:
-        study.enqueue_trial(t.params, user_attrs={"retry_of": t.number})
+    for t in again:  # the retry is the same design: the baseline stays the baseline
+        study.enqueue_trial(t.params, user_attrs={"retry_of": t.number, "baseline": bool(t.user_attrs.get("baseline"))})
 
 
 def worker(name: str, storage: str | None, n_trials: int | None, timeout: float | None = None,
