@@ -79,10 +79,14 @@ kind = "random"
 secondary = "total_magnet_mass_kg"
 [space]
 "magnets.cover_m" = {{ low = 0.0005, high = 0.003 }}
-"tether.max_tension_n" = {{ low = 0.1, high = 1.0 }}
+"tether.max_tension_n" = {{ low = 0.1, high = 1.5 }}
+[confirm]
+top_k = 1
+episodes = 2
 """)
     studies.create("rep", spec)
     st = studies.run("rep", 3, sampling_workers=0)
+    studies.confirm("rep", sampling_workers=0)
     assert all(t.state == optuna.trial.TrialState.COMPLETE for t in st.trials)
     for t in st.trials:  # every finished trial carries a picture of its design
         assert (studies.run_dir("rep") / "trials" / f"{t.number:06d}" / "design.png").exists()
@@ -91,4 +95,6 @@ secondary = "total_magnet_mass_kg"
                 "success_vs_params_png", "best_design.png"):
         assert key in files and files[key].exists() and files[key].stat().st_size > 500, key
     index = files["index"].read_text()
-    assert "Best trial" in index and "pareto.png" in index and "success_vs_params.png" in index
+    assert "Best confirmed design" in index and "Best minus baseline" in index and "Pareto front" in index
+    assert "pareto.png" in index and "success_vs_params.png" in index
+    assert index.index("Result (confirmed") < index.index("pareto.png")  # the result comes first
