@@ -27,6 +27,7 @@ from roach_design.evaluation.evaluate import (
     primitive_i_map,
     write_result,
 )
+from roach_design.evaluation.stats import paired_difference
 
 
 @click.group("evaluate", invoke_without_command=True)
@@ -96,6 +97,38 @@ def evaluate_table_cmd(policy_dir, controller, design_path, episodes, seed, work
     design = load_design(design_path)
     evaluate_table(load_actor(policy_dir, controller), design, episodes, seed, out_dir, workers, horizon)
     click.echo((Path(out_dir) / "table.md").read_text())
+
+
+@evaluate_cmd.command("compare")
+@click.option("--policy", "policy_dir", required=True, type=click.Path(), help="the policy under test")
+@click.option("--against", "against_dir", required=True, type=click.Path(), help="the policy it is compared with")
+@click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML (default: the paper's)")
+@click.option("--scenario", default="full", show_default=True, type=click.Choice(["full", "I", "II", "III"]))
+@click.option("--episodes", default=200, show_default=True, type=EPISODES)
+@click.option("--seed", default=DEFAULT_SEED, show_default=True, type=SEED)
+@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@click.option("--json", "as_json", is_flag=True)
+def evaluate_compare_cmd(policy_dir, against_dir, design_path, scenario, episodes, seed, workers, as_json) -> None:
+    """Two policies on the same seeded episodes: each success rate, and the paired difference."""
+    design = load_design(design_path)
+    a_actor, b_actor = load_actor(policy_dir, None), load_actor(against_dir, None)
+    a = evaluate(a_actor, design, scenario, episodes, seed, workers=workers)
+    b = evaluate(b_actor, design, scenario, episodes, seed, workers=workers)
+    wins = [["Success" in p.info.get("states", ()) for p in r.paths] for r in (a, b)]
+    paired = paired_difference(*wins)
+    out = {"scenario": scenario, "episodes": episodes, "seed": seed, "policy": policy_dir, "against": against_dir,
+           "policy_success": a.summary["success_rate"], "policy_ci95": a.summary["success_ci95"],
+           "against_success": b.summary["success_rate"], "against_ci95": b.summary["success_ci95"],
+           "difference": paired["difference"], "paired_ci95": paired["ci95"], "mcnemar_p": paired["mcnemar_p"]}
+    if as_json:
+        click.echo(json.dumps(out))
+        return
+    for name, key in ((policy_dir, "policy"), (against_dir, "against")):
+        lo, hi = out[f"{key}_ci95"]
+        click.echo(f"{name}: {out[f'{key}_success']:.1%} (95% CI {lo:.1%} to {hi:.1%})")
+    lo, hi = paired["ci95"]
+    click.echo(f"difference {paired['difference']:+.1%} (paired 95% CI {lo:+.1%} to {hi:+.1%}, McNemar p = "
+               f"{paired['mcnemar_p']:.2g}) over {episodes} episodes, seed {seed}")
 
 
 @evaluate_cmd.command("map")
