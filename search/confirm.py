@@ -124,7 +124,12 @@ def summary(study: optuna.Study) -> dict[str, Any] | None:
     best = max(done.values(), key=lambda c: (c["success_rate"], c["baseline"], -c["trial"]))
     paired = paired_difference(best["successes"], base["successes"])
     strip = ("successes",)
+    # every confirmed design against the baseline, paired: what each search pick really bought
+    against = {c["trial"]: paired_difference(c["successes"], base["successes"]) for c in done.values()
+               if not c["baseline"]}
     return {"best": {k: v for k, v in best.items() if k not in strip},
+            "against_baseline": [{"trial": n, "difference": p["difference"], "ci95": p["ci95"],
+                                  "mcnemar_p": p["mcnemar_p"]} for n, p in sorted(against.items())],
             "baseline": {k: v for k, v in base.items() if k not in strip},
             "improvement": paired["difference"], "improvement_ci95": paired["ci95"],
             "mcnemar_p": paired["mcnemar_p"],

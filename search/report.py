@@ -12,6 +12,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import optuna  # noqa: E402
+import pandas as pd  # noqa: E402
 
 from search import study as studies  # noqa: E402
 from search.store import ResultStore  # noqa: E402
@@ -55,8 +56,11 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
             files[f"{key}_html"] = out / f"{key}.html"
         except (ValueError, RuntimeError) as exc:
             notes.append(f"- {key}: not drawn ({exc})")
-    if len(spec.directions) == 1:
-        notes.append("- Pareto front: single-objective study (add objectives.secondary for one)")
+    if len(spec.directions) == 1 and complete:  # the cost a builder pays, beside the success it buys
+        files["cost_pareto_png"], front = _cost_front(study, spec, out / "cost_pareto.png")
+        notes.append("- Pareto front of screening success against the magnets' mass (computed from the trials; "
+                     "the study optimised success alone): " + ", ".join(
+                         f"#{n} {v:.1%} at {m * 1000:.2f} g" for n, v, m in front))
     files["success_vs_params_png"] = _success_vs_params(name, spec, out / "success_vs_params.png")
     best_lines = _result_lines(name, storage)
     st = studies.status(name, storage)
@@ -70,10 +74,10 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
         f"{s.name.lower()} {sum(t.state == s for t in study.trials)}" for s in optuna.trial.TrialState
         if any(t.state == s for t in study.trials)), "", *best_lines, ""]
     for key in ("best_design.png", "history_png", "importances_png", "slice_png", "pareto_png",
-                "success_vs_params_png"):
+                "cost_pareto_png", "success_vs_params_png"):
         if key in files:
             md.append(f"![{key}]({files[key].name})")
-            html = files.get(key.replace("_png", "_html"))
+            html = files.get(key.replace("_png", "_html")) if key.endswith("_png") else None
             if html:
                 md.append(f"[interactive]({html.name})")
             md.append("")
@@ -102,17 +106,48 @@ def _result_lines(name: str, storage: str | None) -> list[str]:
              f"success {b['confirmed_success_rate']:.1%} (95% Wilson {b['confirmed_ci95'][0]:.1%} to "
              f"{b['confirmed_ci95'][1]:.1%}) over {b['confirmed_episodes']} episodes; baseline (trial "
              f"#{base['trial']}) {base['confirmed_success_rate']:.1%} on the same episodes.", "",
-             f"Best minus baseline: {s['improvement']:+.1%}, paired 95% interval {d[0]:+.1%} to {d[1]:+.1%}, "
-             f"McNemar p = {s['mcnemar_p']:.2g}: **{verdict}**.", "",
-             "| trial | baseline | screening | confirmed | 95% interval |", "| --- | --- | --- | --- | --- |"]
-    lines += [f"| {c['trial']} | {'yes' if c['baseline'] else ''} | {c['screening_success_rate']:.1%} | "
-              f"{c['success_rate']:.1%} | {c['ci95'][0]:.1%} to {c['ci95'][1]:.1%} |" for c in s["confirmed"]]
+             ("**The baseline itself is the best confirmed design**: no searched design beat it on fresh seeds."
+              if b["is_baseline"] else
+              f"Best minus baseline: {s['improvement']:+.1%}, paired 95% interval {d[0]:+.1%} to {d[1]:+.1%}, "
+              f"McNemar p = {s['mcnemar_p']:.2g}: **{verdict}**."), "",
+             "| trial | baseline | screening | confirmed | 95% interval | minus baseline, paired [95% CI], McNemar p |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    vs = {a["trial"]: a for a in s["against_baseline"]}
+    for c in s["confirmed"]:
+        a = vs.get(c["trial"])
+        diff = (f"{a['difference']:+.1%} [{a['ci95'][0]:+.1%}, {a['ci95'][1]:+.1%}], p = {a['mcnemar_p']:.2g}"
+                if a else "")
+        lines.append(f"| {c['trial']} | {'yes' if c['baseline'] else ''} | {c['screening_success_rate']:.1%} | "
+                     f"{c['success_rate']:.1%} | {c['ci95'][0]:.1%} to {c['ci95'][1]:.1%} | {diff} |")
     lines += ["", "Best design's parameters:", ""]
     lines += [f"- `{k}` = {v:.4g}" if isinstance(v, float) else f"- `{k}` = {v}" for k, v in b["params"].items()]
     if "pareto" in s:
         lines += ["", "Pareto front (screening values: success, cost):", ""]
         lines += [f"- trial #{p['trial']}: {p['values'][0]:.1%}, {p['values'][1]:.4g}" for p in s["pareto"]]
     return lines + [""]
+
+
+def _cost_front(study: optuna.Study, spec: Any, path: Path) -> tuple[Path, list[tuple[int, float, float]]]:
+    """Screening success against the four magnets' mass, the non-dominated trials marked."""
+    from search.spec import secondary_value
+
+    pts = []
+    for t in study.trials:
+        if t.state == optuna.trial.TrialState.COMPLETE:
+            mass = secondary_value(spec.design(dict(t.params)), "total_magnet_mass_kg")
+            pts.append((t.number, t.values[0], mass))
+    front = sorted((p for p in pts if not any(q[1] >= p[1] and q[2] <= p[2] and (q[1], q[2]) != (p[1], p[2])
+                                              for q in pts)), key=lambda p: p[2])
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.scatter([p[2] * 1000 for p in pts], [p[1] for p in pts], s=14, alpha=0.6, label="trials")
+    ax.plot([p[2] * 1000 for p in front], [p[1] for p in front], "o-", color="#e53935", label="Pareto front")
+    ax.set_xlabel("mass of the four magnets and their switches (g)")
+    ax.set_ylabel("screening success rate")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path, front
 
 
 def _success_vs_params(name: str, spec: Any, path: Path) -> Path:
@@ -126,7 +161,7 @@ def _success_vs_params(name: str, spec: Any, path: Path) -> Path:
         if len(done):
             y = done["success_rate"]
             x = done[p]
-            if x.dtype == object:  # a categorical field (e.g. the grade): positions with its labels
+            if not pd.api.types.is_numeric_dtype(x):  # a categorical field (e.g. the grade): positions, labels
                 cats = sorted(x.unique())
                 ax.set_xticks(range(len(cats)), cats)
                 x = x.map({c: i for i, c in enumerate(cats)})

@@ -326,6 +326,7 @@ def status(name: str, storage: str | None = None) -> dict[str, Any]:
         out["improvement"] = confirmed["improvement"]
         out["improvement_ci95"] = confirmed["improvement_ci95"]
         out["mcnemar_p"] = confirmed["mcnemar_p"]
+        out["against_baseline"] = confirmed["against_baseline"]
         out["confirmed"] = [{"trial": c["trial"], "baseline": c["baseline"], "success_rate": c["success_rate"],
                              "ci95": c["ci95"], "screening_success_rate": c["screening_success_rate"]}
                             for c in confirmed["confirmed"]]

@@ -144,8 +144,14 @@ def _print_status(name, storage, as_json) -> None:
         click.echo(f"  baseline #{base['trial']}: {base['confirmed_success_rate']:.1%} (95% CI {bci[0]:.1%} to "
                    f"{bci[1]:.1%}) on the same episodes")
         verdict = "better" if d[0] > 0 else ("worse" if d[1] < 0 else "not distinguishable from the baseline")
-        click.echo(f"  best - baseline: {s['improvement']:+.1%} (paired 95% CI {d[0]:+.1%} to {d[1]:+.1%}, "
-                   f"McNemar p = {s['mcnemar_p']:.2g}): {verdict}")
+        if b["is_baseline"]:
+            click.echo("  the baseline itself is the best confirmed design")
+        else:
+            click.echo(f"  best - baseline: {s['improvement']:+.1%} (paired 95% CI {d[0]:+.1%} to {d[1]:+.1%}, "
+                       f"McNemar p = {s['mcnemar_p']:.2g}): {verdict}")
+        for a in s["against_baseline"]:
+            click.echo(f"  trial #{a['trial']} - baseline: {a['difference']:+.1%} (paired 95% CI {a['ci95'][0]:+.1%} "
+                       f"to {a['ci95'][1]:+.1%}, McNemar p = {a['mcnemar_p']:.2g})")
     elif b:
         ci = b["screening_ci95"] or [float("nan")] * 2
         click.echo(f"  best screened #{b['trial']} (not confirmed): {b['screening_success_rate']:.1%} "
