@@ -15,6 +15,7 @@ import optuna  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from search import study as studies  # noqa: E402
+from search.spec import secondary_value  # noqa: E402
 from search.store import ResultStore  # noqa: E402
 
 
@@ -129,8 +130,6 @@ def _result_lines(name: str, storage: str | None) -> list[str]:
 
 def _cost_front(study: optuna.Study, spec: Any, path: Path) -> tuple[Path, list[tuple[int, float, float]]]:
     """Screening success against the four magnets' mass, the non-dominated trials marked."""
-    from search.spec import secondary_value
-
     pts = []
     for t in study.trials:
         if t.state == optuna.trial.TrialState.COMPLETE:

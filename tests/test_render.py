@@ -95,6 +95,6 @@ episodes = 2
                 "success_vs_params_png", "best_design.png"):
         assert key in files and files[key].exists() and files[key].stat().st_size > 500, key
     index = files["index"].read_text()
-    assert "Best confirmed design" in index and "Best minus baseline" in index and "Pareto front" in index
+    assert "Best confirmed design" in index and "minus baseline, paired" in index and "Pareto front" in index
     assert "pareto.png" in index and "success_vs_params.png" in index
     assert index.index("Result (confirmed") < index.index("pareto.png")  # the result comes first
