@@ -9,7 +9,6 @@ for every design, so the best can be compared with the baseline episode by episo
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -32,12 +31,10 @@ CONFIRM_SCHEMA = pa.schema([("trial", pa.int64()), ("design_hash", pa.string()),
                             ("success", pa.bool_()), ("outcome", pa.string())])
 
 
-def episode_seeds(spec: StudySpec, j: int) -> tuple[list[int], int]:
-    """(episode seeds, evaluation seed) after fine-tune seed ``j``: the same for every design,
-    and disjoint from the screening's ``path_seed(spec.seed, i)``."""
-    per = spec.confirm_episodes // spec.confirm_finetune_seeds
-    seed = path_seed(spec.confirm_seed, j) % (2**31)
-    return [path_seed(seed, i) for i in range(per)], seed
+def eval_seed(spec: StudySpec, j: int) -> int:
+    """Evaluation seed after fine-tune seed ``j``: the same for every design; its episode seeds
+    ``path_seed(seed, i)`` are disjoint from the screening's ``path_seed(spec.seed, i)``."""
+    return path_seed(spec.confirm_seed, j) % (2**31)
 
 
 def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampling_workers: int = 2,
@@ -60,8 +57,7 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
                 policy = spec.base_policy_dir
             if on_stage:
                 on_stage(f"evaluate {j + 1}/{spec.confirm_finetune_seeds}")
-            _, eval_seed = episode_seeds(spec, j)
-            result = evaluate(load_actor(policy), conditions[0], spec.scenario, per, eval_seed, spec.horizon_s,
+            result = evaluate(load_actor(policy), conditions[0], spec.scenario, per, eval_seed(spec, j), spec.horizon_s,
                               sampler=sampler, conditions=conditions, randomize=spec.randomize)
             for i, p in enumerate(result.paths):
                 ok = "Success" in p.info.get("states", ())
@@ -135,7 +131,3 @@ def summary(study: optuna.Study) -> dict[str, Any] | None:
             "mcnemar_p": paired["mcnemar_p"],
             "confirmed": [{k: v for k, v in c.items() if k not in strip}
                           for c in sorted(done.values(), key=lambda c: c["trial"])]}
-
-
-def write_json(path: Path, data: Any) -> None:
-    path.write_text(json.dumps(data, indent=2, default=str) + "\n")
