@@ -24,7 +24,7 @@ from roach_design.evaluation.evaluate import evaluate
 from roach_design.evaluation.stats import paired_difference, wilson_interval
 from roach_design.sim.env import ACT_DIM, FRAME_SKIP, ClimbEnv, EnvConfig
 from roach_design.sim.obs import OBS_DIM
-from roach_design.sim.sampling import Sampler, run_path
+from roach_design.sim.sampling import Actor, Sampler, run_path
 from roach_design.sim.scripted import LoneRunner, ScriptedClimber
 from roach_design.sim.tasks import env_config_for
 from search import study as studies
@@ -384,13 +384,59 @@ def bench_mechanism(trials: int = 114, episodes: int = 16, confirm_episodes: int
     study.enqueue_trial(MECHANISM_START)
     study.optimize(objective, n_trials=trials)
     best = study.best_trial
-    outcomes = {}
-    for name, values in (("start", MECHANISM_START), ("best", best.params)):
-        result = evaluate(ScriptedClimber(), Design().replace(**values), "full", confirm_episodes, seed + 1)
-        outcomes[name] = [("Success" in p.info.get("states", [])) for p in result.paths]
-    a, b = outcomes["best"], outcomes["start"]
-    paired = paired_difference(a, b)
     return {"trials": trials, "best_trial": best.number, "best_params": best.params, "screening_success": best.value,
-            "confirmed_best": sum(a) / confirm_episodes, "confirmed_best_ci95": list(wilson_interval(sum(a), len(a))),
-            "confirmed_start": sum(b) / confirm_episodes, "confirmed_start_ci95": list(wilson_interval(sum(b), len(b))),
-            "paired_difference": paired["difference"], "paired_ci95": paired["ci95"], "mcnemar_p": paired["mcnemar_p"]}
+            **_confirm_paired((ScriptedClimber(), Design().replace(**best.params)),
+                              (ScriptedClimber(), Design().replace(**MECHANISM_START)), confirm_episodes, seed + 1,
+                              names=("best", "start"))}
+
+
+def _confirm_paired(a: tuple[Actor, Design], b: tuple[Actor, Design], episodes: int, seed: int,
+                    names: tuple[str, str]) -> dict[str, Any]:
+    """Two (controller, design) pairs on the same fresh full-task episodes: each success rate
+    with its Wilson interval, the paired difference a - b with its 95% interval, McNemar's p."""
+    outcomes = [[("Success" in p.info.get("states", [])) for p in evaluate(actor, design, "full", episodes, seed).paths]
+                for actor, design in (a, b)]
+    paired = paired_difference(*outcomes)
+    out: dict[str, Any] = {}
+    for name, won in zip(names, outcomes, strict=True):
+        out[f"confirmed_{name}"] = sum(won) / episodes
+        out[f"confirmed_{name}_ci95"] = list(wilson_interval(sum(won), episodes))
+    return out | {"paired_difference": paired["difference"], "paired_ci95": paired["ci95"],
+                  "mcnemar_p": paired["mcnemar_p"]}
+
+
+# The scripted climber's own gains (README "Scripted climber"): the controller, not the
+# mechanism, searched on the default design; ranges keep every command inside [-1, 1].
+CONTROLLER_RANGES: dict[str, tuple[float, float]] = {
+    "wait_speed": (0.0, 1.0),
+    "approach_speed": (0.2, 1.0),
+    "steer_gain": (0.5, 4.0),
+    "centre_gain": (1.0, 8.0),
+    "pitch_target_rad": (0.3, 1.2),
+    "tension_gain": (0.5, 10.0),
+    "max_tension": (0.2, 1.0),
+    "climb_front_speed": (0.2, 1.0),
+    "climb_back_speed": (0.2, 1.0),
+}
+
+
+def bench_controller(trials: int = 40, episodes: int = 40, confirm_episodes: int = 200,
+                     seed: int = 0) -> dict[str, Any]:
+    """TPE over the scripted climber's gains on the default design (screening on seed
+    ``seed``), then the best and today's ``ScriptedClimber()`` on ``confirm_episodes`` fresh
+    seeds (``seed + 1``), paired."""
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    design = Design()
+
+    def objective(trial: optuna.Trial) -> float:
+        gains = {k: trial.suggest_float(k, lo, hi) for k, (lo, hi) in CONTROLLER_RANGES.items()}
+        return evaluate(ScriptedClimber(**gains), design, "full", episodes, seed).summary["success_rate"]
+
+    study = optuna.create_study(direction="maximize", sampler=optuna.samplers.TPESampler(seed=1, n_startup_trials=10))
+    study.enqueue_trial({k: getattr(ScriptedClimber(), k) for k in CONTROLLER_RANGES})
+    study.optimize(objective, n_trials=trials)
+    best = study.best_trial
+    return {"trials": trials, "best_trial": best.number, "best_params": best.params, "screening_success": best.value,
+            "screening_default": study.trials[0].value,
+            **_confirm_paired((ScriptedClimber(**best.params), design), (ScriptedClimber(), design),
+                              confirm_episodes, seed + 1, names=("best", "default"))}

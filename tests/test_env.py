@@ -166,6 +166,18 @@ def test_scripted_climber_climbs_the_5cm_step_from_primitive_ii() -> None:
     assert s["outcome_counts"]["Success"] == s["successes"]
 
 
+def test_scripted_climber_gains_act_where_they_say() -> None:
+    """The climb gains apply once the tether is clipped on, and the winch command is capped."""
+    obs = np.zeros(OBS_DIM, np.float32)
+    obs[INDEX["connections.tether_attached"]] = 1.0  # clipped on, level: the winch wants to pull
+    gains = ScriptedClimber(max_tension=0.4, climb_front_speed=0.5, climb_back_speed=0.7, tension_gain=10.0)
+    action = gains.act(obs)
+    assert action[4] == pytest.approx(0.4) and action[:4].tolist() == pytest.approx([0.5, 0.5, 0.7, 0.7])
+    obs[INDEX["connections.tether_attached"]] = 0.0  # not yet clipped: waiting for the partner, no pull
+    action = gains.act(obs)
+    assert action[4] == 0.0 and action[:2].tolist() == pytest.approx([gains.wait_speed] * 2)
+
+
 def test_cooperation_is_needed_a_lone_robot_and_an_unconnected_pair_do_not_climb() -> None:
     """The premise of the project: at most 5% (here at most 1 of 20) without the partner or connections."""
     for name, (actor, config) in premise_configs().items():

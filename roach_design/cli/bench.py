@@ -12,6 +12,7 @@ from roach_design.bench import (
     BATCH_TARGET_S,
     RATIO_TARGET,
     bench_contacts,
+    bench_controller,
     bench_finetune,
     bench_mechanism,
     bench_premise,
@@ -174,3 +175,13 @@ def bench_premise_cmd(episodes: int, seed: int) -> None:
 def bench_mechanism_cmd(trials: int, episodes: int, confirm_episodes: int, seed: int) -> None:
     """The search behind the default mechanism: TPE with the scripted climber, then a paired confirmation."""
     click.echo(json.dumps(bench_mechanism(trials, episodes, confirm_episodes, seed), indent=1))
+
+
+@bench.command("controller")
+@click.option("--trials", default=40, show_default=True, type=TRIALS)
+@click.option("--episodes", default=40, show_default=True, type=EPISODES, help="screening episodes per trial")
+@click.option("--confirm-episodes", default=200, show_default=True, type=EPISODES)
+@click.option("--seed", default=0, show_default=True, type=SEED)
+def bench_controller_cmd(trials: int, episodes: int, confirm_episodes: int, seed: int) -> None:
+    """The scripted climber's gains: TPE on the default design, then a paired confirmation."""
+    click.echo(json.dumps(bench_controller(trials, episodes, confirm_episodes, seed), indent=1))

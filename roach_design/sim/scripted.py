@@ -34,21 +34,25 @@ class ScriptedClimber:
     centre_gain: float = 4.0  # heading error per metre off the centre line
     pitch_target_rad: float = 0.75  # nose-up pitch where the winch stops pulling
     tension_gain: float = 3.0
+    max_tension: float = 1.0  # the winch command's cap, a fraction of the design's maximum tension
+    climb_front_speed: float = 1.0  # leg speeds once the tether is clipped on (pitching up, pushing)
+    climb_back_speed: float = 1.0
 
     def start_path(self, seed: int) -> None:
         """Deterministic: nothing to seed."""
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         aligned = obs[MAGNETS[0]] > 0.5 or obs[MAGNETS[1]] > 0.5
+        clipped = obs[TETHER_ATTACHED] > 0.5
         near = float(obs[X1] - obs[X2]) < 0.2  # centres 20 cm apart: 10 cm between shells
-        front = self._drive(obs[YAW1], obs[Y1], self.speed if aligned or obs[TETHER_ATTACHED] > 0.5
-                            else self.wait_speed)
-        back_speed = self.speed if aligned or not near else self.approach_speed
+        front_speed = self.climb_front_speed if clipped else self.speed if aligned else self.wait_speed
+        back_speed = self.climb_back_speed if clipped else self.speed if aligned or not near else self.approach_speed
+        front = self._drive(obs[YAW1], obs[Y1], front_speed)
         back = self._drive(obs[YAW2], obs[Y2], back_speed)
         tension = 0.0
-        if obs[TETHER_ATTACHED] > 0.5:
+        if clipped:
             nose_up = -obs[PITCH1]
-            tension = min(max(self.tension_gain * (self.pitch_target_rad - float(nose_up)), 0.0), 1.0)
+            tension = min(max(self.tension_gain * (self.pitch_target_rad - float(nose_up)), 0.0), self.max_tension)
         return np.array([*front, *back, tension, 1.0, 1.0], dtype=np.float32)
 
     __call__ = act
