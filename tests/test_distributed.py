@@ -34,6 +34,10 @@ eval_episodes = {episodes}
 kind = "random"
 [pruner]
 kind = "none"
+[confirm]  # 'study run' ends with a confirmation: kept tiny, it is not what these tests test
+top_k = 1
+episodes = 2
+finetune_seeds = 1
 [space]
 "magnets.cover_m" = {{ low = 0.0005, high = 0.003 }}
 """
