@@ -44,6 +44,12 @@ class FineTuneTask:
     # succeed in 33-48% against the mean action's ~70%, so a batch would teach from a far
     # worse climber than the one evaluated. The fine-tune starts at most this noisy.
     exploration_std: float = 0.2
+    # The trust region of a fine-tune step (sb3-contrib's default). A 2,000-action batch of
+    # 30 s climbs holds a few dozen lumpy outcomes (a climb or a flip), so its gradient is
+    # mostly noise: at the base curriculum's 0.05, four steps cost the default design 16
+    # points (32% -> 16%, 200 paired episodes, p = 5e-4); at 0.01 they gained 9.5
+    # (policies/base/README.md "Fine-tune").
+    max_kl: float = 0.01
     randomize: tuple[tuple[str, float, float], ...] = ()  # physics drawn per episode (EnvConfig.randomize)
 
     def __post_init__(self) -> None:
@@ -53,6 +59,8 @@ class FineTuneTask:
                 raise OptionError(name, value, f"an integer of at least {lo}")
         if not (isinstance(self.exploration_std, (int, float)) and 0 < self.exploration_std <= 1):
             raise OptionError("exploration_std", self.exploration_std, "a number above 0 and at most 1")
+        if isinstance(self.max_kl, bool) or not (isinstance(self.max_kl, (int, float)) and 0 < self.max_kl <= 1):
+            raise OptionError("max_kl", self.max_kl, "a number above 0 and at most 1")
         self.env_config()  # scenario and horizon
 
     def env_config(self) -> EnvConfig:
@@ -72,8 +80,9 @@ def fine_tune(policy_dir: str | Path, design: Design, task: FineTuneTask, out_di
     stats)`` is called after every iteration, so a pruner can stop a bad design early.
     """
     algo, _ = checkpoint.load(policy_dir)
-    # the base's own settings, but today's critic fitting, this task's seed and budget
+    # the base's own settings, but today's critic fitting, this task's seed, budget and trust region
     algo.config = TRPOConfig(**{**algo.config.to_dict(), "seed": task.seed, "batch_actions": task.batch_actions,
+                                "max_kl": task.max_kl,
                                 "value_epochs": TRPOConfig.value_epochs,
                                 "critic_warmup_epochs": TRPOConfig.critic_warmup_epochs})
     algo.iteration = 0

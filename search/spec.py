@@ -74,6 +74,7 @@ class StudySpec:
     randomize: tuple[tuple[str, float, float], ...] = ()  # [task.randomize]: physics drawn per episode
     finetune_iterations: int = FineTuneTask.iterations
     finetune_batch_actions: int = FineTuneTask.batch_actions
+    finetune_max_kl: float = FineTuneTask.max_kl
     eval_episodes: int = 40
     report_every: int = 1
     sampler: str = "tpe"
@@ -103,7 +104,7 @@ class StudySpec:
         """The trial's fine-tune; ``train finetune`` with the same values reproduces it."""
         return FineTuneTask(iterations=self.finetune_iterations, batch_actions=self.finetune_batch_actions,
                             scenario=self.scenario, horizon_s=self.horizon_s, seed=self.seed,
-                            randomize=self.randomize)
+                            randomize=self.randomize, max_kl=self.finetune_max_kl)
 
     @property
     def directions(self) -> list[str]:
@@ -278,6 +279,7 @@ _SCHEMA: dict[str, dict[str, tuple[str | None, Any]]] = {
                 "finetune_seeds": ("confirm_finetune_seeds", lambda w, v: _int(w, v, 1, 100))},
     "budget": {"finetune_iterations": ("finetune_iterations", lambda w, v: _int(w, v, 0, MAX_ITERATIONS)),
                "finetune_batch_actions": ("finetune_batch_actions", lambda w, v: _int(w, v, 1, MAX_BATCH_ACTIONS)),
+               "finetune_max_kl": ("finetune_max_kl", lambda w, v: _number(w, v, 0.0, 1.0, low_open=True)),
                "eval_episodes": ("eval_episodes", lambda w, v: _int(w, v, 1, MAX_EPISODES)),
                "report_every": ("report_every", lambda w, v: _int(w, v, 1, MAX_ITERATIONS))},
     "sampler": {"kind": ("sampler", lambda w, v: _text(w, v, SAMPLERS)),

@@ -61,6 +61,7 @@ SPEC_BROKEN = {
     "huge-int": SPEC_OK.replace("eval_episodes = 2", f"eval_episodes = {HUGE}").encode(),
     "huge-budget": SPEC_OK.replace("eval_episodes = 2", "eval_episodes = 1000000000000").encode(),
     "huge-batch": SPEC_OK.replace("finetune_batch_actions = 60", "finetune_batch_actions = 1000000000000").encode(),
+    "zero-kl": SPEC_OK.replace("eval_episodes = 2", "eval_episodes = 2\nfinetune_max_kl = 0.0").encode(),
     "float-count": SPEC_OK.replace("eval_episodes = 2", "eval_episodes = 2.5").encode(),
     "empty-choices": SPEC_OK.replace("{{ low = 0.0005, high = 0.003 }}", "{{ choices = [] }}").encode(),
     "step-zero": SPEC_OK.replace("high = 0.003 }}", "high = 0.003, step = 0 }}").encode(),

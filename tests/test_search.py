@@ -168,7 +168,8 @@ def test_train_finetune_reproduces_a_trials_weights_bit_for_bit(tiny_study, tmp_
 
     spec = tmp_path / "one.toml"
     spec.write_text(tiny_study.read_text().replace('"robot.body_width_m" = { choices = [0.04, 0.06] }\n', "")
-                    .replace('"magnets.lateral_offset_m" = { choices = [0.01, 0.02] }\n', ""))
+                    .replace('"magnets.lateral_offset_m" = { choices = [0.01, 0.02] }\n', "")
+                    .replace("[budget]", "[budget]\nfinetune_max_kl = 0.02"))  # not the default: it must travel
     studies.create("repro", spec)
     trial = studies.run("repro", 1, sampling_workers=0).trials[0]  # in-process sampling
     assert trial.state == optuna.trial.TrialState.COMPLETE
@@ -179,7 +180,7 @@ def test_train_finetune_reproduces_a_trials_weights_bit_for_bit(tiny_study, tmp_
                           "--design", str(trial_dir / "design" / "design.toml"), "--iterations",
                           str(s.finetune_iterations), "--batch", str(s.finetune_batch_actions),
                           "--scenario", s.scenario, "--horizon", str(s.horizon_s), "--seed", str(s.seed),
-                          "--workers", "2", "--out", str(out)],
+                          "--max-kl", str(s.finetune_max_kl), "--workers", "2", "--out", str(out)],
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     with np.load(trial_dir / "policy" / "weights.npz") as a, np.load(out / "weights.npz") as b:

@@ -99,9 +99,11 @@ def train_select_cmd(out_dir, curriculum, episodes, workers) -> None:
 @click.option("--horizon", "horizon_s", default=FineTuneTask.horizon_s, show_default=True, type=HORIZON,
               help="seconds per training episode")
 @click.option("--seed", default=FineTuneTask.seed, show_default=True, type=SEED)
+@click.option("--max-kl", default=FineTuneTask.max_kl, show_default=True, type=Finite(0.0, 1.0, low_open=True),
+              help="trust region of each fine-tune step (mean KL)")
 @click.option("--workers", default=2, show_default=True, type=WORKERS)
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
-def train_finetune_cmd(policy_dir, design_path, iterations, batch_actions, scenario, horizon_s, seed, workers,
+def train_finetune_cmd(policy_dir, design_path, iterations, batch_actions, scenario, horizon_s, seed, max_kl, workers,
                        out_dir) -> None:
     """A short TRPO fine-tune of a checkpoint on a design: the same task a study trial runs.
 
@@ -114,7 +116,7 @@ def train_finetune_cmd(policy_dir, design_path, iterations, batch_actions, scena
     check_writable_dir("--out", out_dir)
     design = load_design(design_path)
     task = FineTuneTask(iterations=iterations, batch_actions=batch_actions, scenario=scenario, horizon_s=horizon_s,
-                        seed=seed)
+                        seed=seed, max_kl=max_kl)
     fine_tune(policy_dir, design, task, out_dir, workers=workers,
               report=lambda i, r: click.echo(f"it {i:>3} return {r['mean_return']:8.2f} "
                                              f"success {r['success_estimate']:5.1%}", err=True))
