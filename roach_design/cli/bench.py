@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 
 import click
@@ -167,21 +168,21 @@ def bench_premise_cmd(episodes: int, seed: int) -> None:
     click.echo(json.dumps(bench_premise(episodes, seed), indent=1))
 
 
-@bench.command("mechanism")
-@click.option("--trials", default=114, show_default=True, type=TRIALS)
-@click.option("--episodes", default=16, show_default=True, type=EPISODES, help="screening episodes per trial")
-@click.option("--confirm-episodes", default=200, show_default=True, type=EPISODES)
-@click.option("--seed", default=0, show_default=True, type=SEED)
-def bench_mechanism_cmd(trials: int, episodes: int, confirm_episodes: int, seed: int) -> None:
-    """The search behind the default mechanism: TPE with the scripted climber, then a paired confirmation."""
-    click.echo(json.dumps(bench_mechanism(trials, episodes, confirm_episodes, seed), indent=1))
+def _scripted_search(name: str, run, doc: str) -> None:
+    """One command per scripted-climber search: the same options, their defaults read from ``run``."""
+    default = {k: p.default for k, p in inspect.signature(run).parameters.items()}
+
+    @bench.command(name, help=doc)
+    @click.option("--trials", default=default["trials"], show_default=True, type=TRIALS)
+    @click.option("--episodes", default=default["episodes"], show_default=True, type=EPISODES,
+                  help="screening episodes per trial")
+    @click.option("--confirm-episodes", default=default["confirm_episodes"], show_default=True, type=EPISODES)
+    @click.option("--seed", default=default["seed"], show_default=True, type=SEED)
+    def cmd(trials: int, episodes: int, confirm_episodes: int, seed: int) -> None:
+        click.echo(json.dumps(run(trials, episodes, confirm_episodes, seed), indent=1))
 
 
-@bench.command("controller")
-@click.option("--trials", default=40, show_default=True, type=TRIALS)
-@click.option("--episodes", default=40, show_default=True, type=EPISODES, help="screening episodes per trial")
-@click.option("--confirm-episodes", default=200, show_default=True, type=EPISODES)
-@click.option("--seed", default=0, show_default=True, type=SEED)
-def bench_controller_cmd(trials: int, episodes: int, confirm_episodes: int, seed: int) -> None:
-    """The scripted climber's gains: TPE on the default design, then a paired confirmation."""
-    click.echo(json.dumps(bench_controller(trials, episodes, confirm_episodes, seed), indent=1))
+_scripted_search("mechanism", bench_mechanism,
+                 "The search behind the default mechanism: TPE with the scripted climber, then a paired confirmation.")
+_scripted_search("controller", bench_controller,
+                 "The scripted climber's gains: TPE on the default design, then a paired confirmation.")
