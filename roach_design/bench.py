@@ -20,8 +20,8 @@ from policies.trpo import TRPO, LocalSampler, TRPOConfig
 from roach_design.core.design import Design, read_toml
 from roach_design.core.errors import SpecError, UserError
 from roach_design.core.seeding import path_seed
-from roach_design.evaluation.evaluate import evaluate
-from roach_design.evaluation.stats import paired_difference, wilson_interval
+from roach_design.evaluation.evaluate import evaluate, paired
+from roach_design.evaluation.stats import wilson_interval
 from roach_design.sim.env import ACT_DIM, FRAME_SKIP, ClimbEnv, EnvConfig
 from roach_design.sim.obs import OBS_DIM
 from roach_design.sim.sampling import Actor, Sampler, run_path
@@ -198,11 +198,9 @@ def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, s
                 fine_tune(policy, design, task, Path(tmp) / name, sampler=sampler)
                 ft_s = time.perf_counter() - t0
                 tuned = evaluate(load_actor(Path(tmp) / name), design, "full", episodes, seed, sampler=sampler)
-            a = ["Success" in p.info.get("states", ()) for p in tuned.paths]
-            b = ["Success" in p.info.get("states", ()) for p in zero.paths]
-            paired = paired_difference(a, b)
-            rows.append({"design": name, "zero_shot": sum(b) / episodes, "fine_tuned": sum(a) / episodes,
-                         "difference": paired["difference"], "ci95": paired["ci95"], "mcnemar_p": paired["mcnemar_p"],
+            c = paired(tuned, zero)
+            rows.append({"design": name, "zero_shot": c["b_success"], "fine_tuned": c["a_success"],
+                         "difference": c["difference"], "ci95": c["paired_ci95"], "mcnemar_p": c["mcnemar_p"],
                          "finetune_s": ft_s})
     mean_diff = float(np.mean([r["difference"] for r in rows]))
     worse = [r["design"] for r in rows if r["ci95"][1] < 0]
@@ -394,15 +392,10 @@ def _confirm_paired(a: tuple[Actor, Design], b: tuple[Actor, Design], episodes: 
                     names: tuple[str, str]) -> dict[str, Any]:
     """Two (controller, design) pairs on the same fresh full-task episodes: each success rate
     with its Wilson interval, the paired difference a - b with its 95% interval, McNemar's p."""
-    outcomes = [[("Success" in p.info.get("states", [])) for p in evaluate(actor, design, "full", episodes, seed).paths]
-                for actor, design in (a, b)]
-    paired = paired_difference(*outcomes)
-    out: dict[str, Any] = {}
-    for name, won in zip(names, outcomes, strict=True):
-        out[f"confirmed_{name}"] = sum(won) / episodes
-        out[f"confirmed_{name}_ci95"] = list(wilson_interval(sum(won), episodes))
-    return out | {"paired_difference": paired["difference"], "paired_ci95": paired["ci95"],
-                  "mcnemar_p": paired["mcnemar_p"]}
+    c = paired(*(evaluate(actor, design, "full", episodes, seed) for actor, design in (a, b)))
+    return {f"confirmed_{names[0]}": c["a_success"], f"confirmed_{names[0]}_ci95": c["a_ci95"],
+            f"confirmed_{names[1]}": c["b_success"], f"confirmed_{names[1]}_ci95": c["b_ci95"],
+            "paired_difference": c["difference"], "paired_ci95": c["paired_ci95"], "mcnemar_p": c["mcnemar_p"]}
 
 
 # The scripted climber's own gains (README "Scripted climber"): the controller, not the

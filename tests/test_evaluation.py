@@ -109,3 +109,16 @@ def test_several_conditions_share_the_episodes_round_robin() -> None:
         ref = alone[i % 2].paths[i]
         assert p.seed == ref.seed and np.array_equal(p.rewards, ref.rewards)
     assert "step:0.04 in" in mixed.summary["obstacle"] and "step:0.06 in" in mixed.summary["obstacle"]
+
+
+def test_paired_compares_the_same_episodes_and_refuses_others() -> None:
+    from roach_design.evaluation.evaluate import paired
+
+    a = evaluate(ScriptedClimber(), Design(), "I", episodes=3, seed=0, start_xy=(-0.15, 0.0), horizon_s=3.0, workers=0)
+    c = paired(a, a)
+    assert c["difference"] == 0.0 and c["mcnemar_p"] == 1.0
+    assert c["a_success"] == a.summary["success_rate"] > 0  # primitive I's goal is alignment, not the top
+    other = evaluate(ScriptedClimber(), Design(), "I", episodes=3, seed=1, start_xy=(-0.15, 0.0), horizon_s=3.0,
+                     workers=0)
+    with pytest.raises(ValueError, match="same scenario, seed"):
+        paired(a, other)

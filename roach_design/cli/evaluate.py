@@ -24,10 +24,10 @@ from roach_design.evaluation.evaluate import (
     DEFAULT_SEED,
     evaluate,
     evaluate_table,
+    paired,
     primitive_i_map,
     write_result,
 )
-from roach_design.evaluation.stats import paired_difference
 
 
 @click.group("evaluate", invoke_without_command=True)
@@ -114,21 +114,20 @@ def evaluate_compare_cmd(policy_dir, against_dir, design_path, scenario, episode
     a_actor, b_actor = load_actor(policy_dir, None), load_actor(against_dir, None)
     a = evaluate(a_actor, design, scenario, episodes, seed, workers=workers)
     b = evaluate(b_actor, design, scenario, episodes, seed, workers=workers)
-    wins = [["Success" in p.info.get("states", ()) for p in r.paths] for r in (a, b)]
-    paired = paired_difference(*wins)
+    c = paired(a, b)
     out = {"scenario": scenario, "episodes": episodes, "seed": seed, "policy": policy_dir, "against": against_dir,
-           "policy_success": a.summary["success_rate"], "policy_ci95": a.summary["success_ci95"],
-           "against_success": b.summary["success_rate"], "against_ci95": b.summary["success_ci95"],
-           "difference": paired["difference"], "paired_ci95": paired["ci95"], "mcnemar_p": paired["mcnemar_p"]}
+           "policy_success": c["a_success"], "policy_ci95": c["a_ci95"],
+           "against_success": c["b_success"], "against_ci95": c["b_ci95"],
+           "difference": c["difference"], "paired_ci95": c["paired_ci95"], "mcnemar_p": c["mcnemar_p"]}
     if as_json:
         click.echo(json.dumps(out))
         return
     for name, key in ((policy_dir, "policy"), (against_dir, "against")):
         lo, hi = out[f"{key}_ci95"]
         click.echo(f"{name}: {out[f'{key}_success']:.1%} (95% CI {lo:.1%} to {hi:.1%})")
-    lo, hi = paired["ci95"]
-    click.echo(f"difference {paired['difference']:+.1%} (paired 95% CI {lo:+.1%} to {hi:+.1%}, McNemar p = "
-               f"{paired['mcnemar_p']:.2g}) over {episodes} episodes, seed {seed}")
+    lo, hi = c["paired_ci95"]
+    click.echo(f"difference {c['difference']:+.1%} (paired 95% CI {lo:+.1%} to {hi:+.1%}, McNemar p = "
+               f"{c['mcnemar_p']:.2g}) over {episodes} episodes, seed {seed}")
 
 
 @evaluate_cmd.command("map")

@@ -21,7 +21,7 @@ from roach_design.core.errors import OptionError
 from roach_design.core.seeding import path_seed
 from roach_design.core.task import apply_obstacle, obstacle_name
 from roach_design.evaluation import plots
-from roach_design.evaluation.stats import wilson_interval
+from roach_design.evaluation.stats import paired_difference, wilson_interval
 from roach_design.sim.env import CONTROL_DT_S, Outcome, check_start
 from roach_design.sim.sampling import Actor, Path, Sampler
 from roach_design.sim.tasks import env_config_for
@@ -46,11 +46,27 @@ def goal_state(scenario: str) -> str:
     return str(Outcome.ALIGNED) if scenario == "I" else str(Outcome.SUCCESS)
 
 
+def _reached(path: Path, goal: str) -> bool:
+    return goal in path.info.get("states", [path.info["outcome"]])
+
+
+def paired(a: EvalResult, b: EvalResult) -> dict[str, Any]:
+    """Two evaluations on the same seeded episodes: each success rate with its Wilson interval,
+    and a - b paired per episode (its 95% interval, McNemar's exact p)."""
+    if (a.scenario, a.seed, len(a.paths)) != (b.scenario, b.seed, len(b.paths)):
+        raise ValueError("a paired comparison needs the same scenario, seed and episodes on both sides")
+    goal = goal_state(a.scenario)
+    diff = paired_difference(*([_reached(p, goal) for p in r.paths] for r in (a, b)))
+    return {"a_success": a.summary["success_rate"], "a_ci95": a.summary["success_ci95"],
+            "b_success": b.summary["success_rate"], "b_ci95": b.summary["success_ci95"],
+            "difference": diff["difference"], "paired_ci95": diff["ci95"], "mcnemar_p": diff["mcnemar_p"]}
+
+
 def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
     n = len(paths)
     outcomes = Counter(p.info["outcome"] for p in paths)
     goal = goal_state(scenario)
-    successes = sum(goal in p.info.get("states", [p.info["outcome"]]) for p in paths)
+    successes = sum(_reached(p, goal) for p in paths)
     lo, hi = wilson_interval(successes, n)
     transitions: Counter[tuple[str, str]] = Counter()
     for p in paths:
