@@ -111,25 +111,32 @@ def bench_trpo_gym(env_id: str = "InvertedDoublePendulum-v5", steps: int = 100_0
                    eval_episodes: int = 10) -> dict[str, Any]:
     """This project's TRPO beside sb3-contrib's on a public task, same budget and settings:
     batch 2048, discount 0.99, GAE lambda 0.95, KL 0.01, 15 CG steps, a 64-64 network, a
-    critic fitted 10 epochs of minibatches of 128 (sb3-contrib's defaults). Mean return of
-    the deterministic policy over ``eval_episodes`` after ``steps`` steps, and wall time."""
+    critic fitted 10 epochs of minibatches of 128 (sb3-contrib's defaults), and raw
+    observations, as sb3-contrib sees them (no VecNormalize). Mean return of the
+    deterministic policy over ``eval_episodes`` after ``steps`` steps, and wall time. Ours
+    also runs once more with its running observation normaliser (``ours_norm_*``, the
+    project's default on the robots), which on this task is what costs it."""
     from sb3_contrib import TRPO as PeerTRPO
 
 
     torch.set_num_threads(1)
     cfg = dict(batch_actions=2048, discount=0.99, gae_lambda=0.95, max_kl=0.01, cg_iters=15, cg_damping=0.1,
                value_lr=1e-3, value_epochs=10, value_minibatch=128, init_log_std=0.0, fisher_subsample=1)
-    rows = []
-    for seed in range(seeds):
+    def ours(seed: int, normalise: bool) -> tuple[float, float]:
         env = _GymEnv(env_id)
         algo = TRPO(env.obs_dim, env.act_dim, TRPOConfig(seed=seed, **cfg))
         algo.critic_trained = True  # sb3-contrib starts from an unfitted critic too: the same start
+        algo.norm_frozen = not normalise  # frozen at its start, the normaliser is the identity
         sampler, t0 = LocalSampler(env), time.perf_counter()
         while algo.iteration * cfg["batch_actions"] < steps:
             algo.train_iteration(sampler).pop("_paths")
-        ours_s = time.perf_counter() - t0
-        actor = algo.actor(deterministic=True)
-        ours = _gym_return(actor.act, env, eval_episodes, seed)
+        seconds = time.perf_counter() - t0
+        return _gym_return(algo.actor(deterministic=True).act, env, eval_episodes, seed), seconds
+
+    rows = []
+    for seed in range(seeds):
+        ours_return, ours_s = ours(seed, normalise=False)
+        ours_norm_return, ours_norm_s = ours(seed, normalise=True)
         peer_env = _GymEnv(env_id)
         model = PeerTRPO("MlpPolicy", peer_env.env, n_steps=2048, gamma=0.99, gae_lambda=0.95, target_kl=0.01,
                          cg_max_steps=15, cg_damping=0.1, n_critic_updates=10, batch_size=128, learning_rate=1e-3,
@@ -141,8 +148,9 @@ def bench_trpo_gym(env_id: str = "InvertedDoublePendulum-v5", steps: int = 100_0
             return m.predict(o, deterministic=True)[0] / high
 
         peer = _gym_return(peer_act, peer_env, eval_episodes, seed)
-        rows.append({"seed": seed, "ours_return": ours, "ours_s": ours_s, "peer_return": peer, "peer_s": peer_s})
-    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("ours_return", "ours_s", "peer_return", "peer_s")}
+        rows.append({"seed": seed, "ours_return": ours_return, "ours_s": ours_s, "ours_norm_return": ours_norm_return,
+                     "ours_norm_s": ours_norm_s, "peer_return": peer, "peer_s": peer_s})
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "seed"}
     return {"env": env_id, "steps": steps, "seeds": rows, **mean,
             "return_ratio": mean["ours_return"] / mean["peer_return"] if mean["peer_return"] else None,
             "time_ratio": mean["ours_s"] / mean["peer_s"]}
