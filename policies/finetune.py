@@ -45,10 +45,10 @@ class FineTuneTask:
     # worse climber than the one evaluated. The fine-tune starts at most this noisy.
     exploration_std: float = 0.2
     # The trust region of a fine-tune step (sb3-contrib's default). A 2,000-action batch of
-    # 30 s climbs holds a few dozen lumpy outcomes (a climb or a flip), so its gradient is
+    # 30 s climbs holds 7-10 lumpy outcomes (a climb, a flip or a stall), so its gradient is
     # mostly noise: at the base curriculum's 0.05, four steps cost the default design 16
-    # points (32% -> 16%, 200 paired episodes, p = 5e-4); at 0.01 they gained 9.5
-    # (policies/base/README.md "Fine-tune").
+    # points (32% -> 16%, 200 paired episodes, p = 5e-4); at 0.01 they are inside the noise
+    # on fresh episodes (-0.5 to +11.5 by fine-tune seed; policies/base/README.md).
     max_kl: float = 0.01
     randomize: tuple[tuple[str, float, float], ...] = ()  # physics drawn per episode (EnvConfig.randomize)
 
