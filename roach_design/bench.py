@@ -126,7 +126,7 @@ def bench_trpo_gym(env_id: str = "InvertedDoublePendulum-v5", steps: int = 100_0
         env = _GymEnv(env_id)
         algo = TRPO(env.obs_dim, env.act_dim, TRPOConfig(seed=seed, **cfg))
         algo.critic_trained = True  # sb3-contrib starts from an unfitted critic too: the same start
-        algo.norm_frozen = not normalise  # frozen at its start, the normaliser is the identity
+        algo.norm_frozen = not normalise  # frozen at its start: the identity, clipped at +-10 (RunningNorm.clip)
         sampler, t0 = LocalSampler(env), time.perf_counter()
         while algo.iteration * cfg["batch_actions"] < steps:
             algo.train_iteration(sampler).pop("_paths")
