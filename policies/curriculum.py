@@ -36,6 +36,8 @@ class Stage:
     imitation_episodes: int = 100
     imitation_epochs: int = 50
     imitation_noise: float = 0.3
+    imitation_dagger_rounds: int = 0  # DAgger rounds after the first fit (0: plain behaviour cloning)
+    imitation_dagger_episodes: int = 60  # the clone's own episodes a round, labelled by the teacher
     imitation_obstacles: tuple[str, ...] = ()  # e.g. ("step:0.05", "slope:20"); empty: the stage's own
     height_weight: float = RewardWeights.height  # weight of R4's z terms (metres); see curriculum.toml
     yaw_weight: float = RewardWeights.yaw  # p of R3
@@ -68,6 +70,7 @@ _STAGE_RANGES: dict[str, tuple[float, float]] = {  # numeric fields: allowed [lo
     "horizon_actions": (1, round(MAX_HORIZON_S / CONTROL_DT_S)), "max_iterations": (0, MAX_ITERATIONS),
     "min_iterations": (0, MAX_ITERATIONS), "plateau_window": (1, MAX_ITERATIONS), "plateau_tolerance": (0.0, 10.0),
     "imitation_episodes": (1, MAX_EPISODES), "imitation_epochs": (1, MAX_ITERATIONS), "imitation_noise": (0.0, 10.0),
+    "imitation_dagger_rounds": (0, 50), "imitation_dagger_episodes": (1, MAX_EPISODES),
     "height_weight": (0.0, 1e4), "yaw_weight": (0.0, 1e4),
 }
 

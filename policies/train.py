@@ -52,24 +52,55 @@ def success_estimate(paths: list[Any]) -> float:
 
 
 def imitate(algo: TRPO, stage: Stage, design: Design, sampler: Sampler, seed: int) -> dict[str, float]:
-    """Behaviour cloning of the scripted climber, with noise injected while it drives."""
+    """Behaviour cloning of the scripted climber, then DAgger (Ross et al. 2011).
+
+    The first demonstrations are the teacher driving with injected noise, so the clone sees
+    recoveries; each DAgger round then lets the clone drive (its mean action, the policy
+    that is evaluated) and labels every state it reached with the teacher's action, so the
+    clone is trained on the states its own errors lead to, not only on the teacher's.
+    """
     teacher = NoisyTeacher(ScriptedClimber(), stage.imitation_noise)
     seeds = [path_seed(seed, 10_000 + i) for i in range(stage.imitation_episodes)]
     obstacles = stage.imitation_obstacles or (None,)
-    paths = []
-    for k, obstacle in enumerate(obstacles):  # the demonstrations are shared out over the obstacles
-        paths += sampler.episodes(teacher, seeds[k::len(obstacles)], design=apply_obstacle(design, obstacle),
-                                  config=stage.env_config(), keep_arrays=True)
+    paths = _shared_out(sampler, teacher, seeds, obstacles, design, stage)
     obs = np.concatenate([p.obs[:-1] for p in paths])
-    clean = ScriptedClimber()
-    labels = np.stack([clean.act(o) for o in obs]).astype(np.float32)
     algo.norm.update(obs)
     algo.norm_frozen = True  # the clone is a function of these normalised inputs: keep them
     algo.critic_trained = False  # the first TRPO batch fits the critic on the clone's own rollouts
-    x, y = torch.as_tensor(algo.norm(obs)), torch.as_tensor(labels)
-    opt = torch.optim.Adam(algo.policy.mean_net.parameters(), lr=1e-3)
+    clean = ScriptedClimber()
+    x, y = [obs], [np.stack([clean.act(o) for o in obs]).astype(np.float32)]
     gen = torch.Generator().manual_seed(seed)
-    for _ in range(stage.imitation_epochs):
+    opt = torch.optim.Adam(algo.policy.mean_net.parameters(), lr=1e-3)
+    mse = _fit(algo, opt, x, y, stage.imitation_epochs, gen)
+    stats: dict[str, float] = {"teacher_success": success_estimate(paths)}
+    for r in range(stage.imitation_dagger_rounds):
+        round_seeds = [path_seed(seed, 20_000 + 1_000 * r + i) for i in range(stage.imitation_dagger_episodes)]
+        own = _shared_out(sampler, algo.actor(deterministic=True), round_seeds, obstacles, design, stage)
+        stats[f"dagger{r + 1}_clone_success"] = success_estimate(own)
+        o = np.concatenate([p.obs[:-1] for p in own])
+        x.append(o)
+        y.append(np.stack([clean.act(v) for v in o]).astype(np.float32))
+        mse = _fit(algo, opt, x, y, stage.imitation_epochs, gen)
+    check = sampler.episodes(algo.actor(deterministic=True), seeds[:20], design=design, config=stage.env_config())
+    return {"imitation_mse": mse, "imitation_samples": float(sum(len(v) for v in x)), **stats,
+            "clone_success": success_estimate(check)}
+
+
+def _shared_out(sampler: Sampler, actor: Any, seeds: list[int], obstacles: tuple, design: Design,
+                stage: Stage) -> list[Any]:
+    """Episodes on ``seeds``, dealt out in turn over the stage's imitation obstacles."""
+    paths = []
+    for k, obstacle in enumerate(obstacles):
+        paths += sampler.episodes(actor, seeds[k::len(obstacles)], design=apply_obstacle(design, obstacle),
+                                  config=stage.env_config(), keep_arrays=True)
+    return paths
+
+
+def _fit(algo: TRPO, opt: torch.optim.Optimizer, xs: list[np.ndarray], ys: list[np.ndarray], epochs: int,
+         gen: torch.Generator) -> float:
+    """Mean-squared regression of the policy's mean on the teacher's actions; returns the final MSE."""
+    x, y = torch.as_tensor(algo.norm(np.concatenate(xs))), torch.as_tensor(np.concatenate(ys))
+    for _ in range(epochs):
         perm = torch.randperm(len(x), generator=gen)
         for i in range(0, len(x), 256):
             idx = perm[i:i + 256]
@@ -78,10 +109,7 @@ def imitate(algo: TRPO, stage: Stage, design: Design, sampler: Sampler, seed: in
             loss.backward()
             opt.step()
     with torch.no_grad():
-        mse = float(((algo.policy.mean_net(x) - y) ** 2).mean())
-    check = sampler.episodes(algo.actor(deterministic=True), seeds[:20], design=design, config=stage.env_config())
-    return {"imitation_mse": mse, "imitation_samples": float(len(x)), "teacher_success": success_estimate(paths),
-            "clone_success": success_estimate(check)}
+        return float(((algo.policy.mean_net(x) - y) ** 2).mean())
 
 
 class NoisyTeacher:

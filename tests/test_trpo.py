@@ -206,3 +206,21 @@ def test_actor_noise_and_start_noise_are_independent() -> None:
         noises.append(float(actor.act(obs)[0] - actor.mean(obs)[0]))
     assert np.std(starts) > 0 and np.std(noises) > 0
     assert abs(np.corrcoef(starts, noises)[0, 1]) < 0.1  # 0.75 when both used default_rng(seed)
+
+
+def test_dagger_labels_the_states_the_clone_reaches(tmp_path) -> None:
+    """Each DAgger round adds the clone's own episodes, labelled by the teacher, to the fit."""
+    cur = tmp_path / "cur.toml"
+    stage = ('[[stage]]\nname = "clone"\nkind = "imitate"\nhorizon_actions = 20\nimitation_episodes = 2\n'
+             'imitation_epochs = 2\n')
+    cur.write_text(stage)
+    plain = checkpoint.read_meta(train_base(tmp_path / "bc", cur, TRPOConfig(seed=1), workers=0))
+    cur.write_text(stage + "imitation_dagger_rounds = 2\nimitation_dagger_episodes = 3\n")
+    dagger = checkpoint.read_meta(train_base(tmp_path / "dagger", cur, TRPOConfig(seed=1), workers=0))
+    assert plain["imitation_samples"] == 2 * 20  # 2 s: no episode reaches the top and ends early
+    assert dagger["imitation_samples"] == 2 * 20 + 2 * 3 * 20
+    assert "dagger2_clone_success" in dagger and "dagger1_clone_success" not in plain
+    bad = tmp_path / "bad.toml"
+    bad.write_text(stage + "imitation_dagger_rounds = -1\n")
+    with pytest.raises(UserError, match="imitation_dagger_rounds"):
+        load_curriculum(bad)
