@@ -6,7 +6,8 @@ It reads only the environment's observation, so it plugs in wherever a policy do
   centre line; the front robot walks slowly and the back robot runs, slowing for the last
   10 cm, until the magnets engage; magnets always asked on.
 * II, pitch up: once the tether is clipped on (front robot touched the step) the winch
-  pulls with a tension that falls as the front robot's nose-up pitch nears a target, so
+  pulls with a tension that falls as the front robot's nose-up pitch nears a target (and
+  stops past it), so
   the pull raises the nose without flipping the robot over backwards.
 * III, push: the back robot keeps running into the front robot's rear; after the
   environment releases every connection the front robot runs on along the top.
@@ -49,10 +50,13 @@ class ScriptedClimber:
         back_speed = self.climb_back_speed if clipped else self.speed if aligned or not near else self.approach_speed
         front = self._drive(obs[YAW1], obs[Y1], front_speed)
         back = self._drive(obs[YAW2], obs[Y2], back_speed)
-        tension = 0.0
-        if clipped:
-            nose_up = -obs[PITCH1]
-            tension = min(max(self.tension_gain * (self.pitch_target_rad - float(nose_up)), 0.0), self.max_tension)
+        # The winch law, written without a floor at zero: the environment pulls max(command, 0)
+        # and only while clipped on, so this drives the robots exactly as the law floored at zero did,
+        # but "no pull" now has a margin (the command falls below zero as the nose passes
+        # the target). A clone's small regression errors then stay "no pull": noise of std
+        # 0.05 on the command alone cuts the climber's primitive-III success from 75.5% to 52.5%.
+        nose_up = -float(obs[PITCH1])
+        tension = min(max(self.tension_gain * (self.pitch_target_rad - nose_up), -1.0), self.max_tension)
         return np.array([*front, *back, tension, 1.0, 1.0], dtype=np.float32)
 
     __call__ = act
