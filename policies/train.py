@@ -128,14 +128,16 @@ class NoisyTeacher:
 
 def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config: TRPOConfig | None = None,
                workers: int = 2, base_design: Design | None = None,
-               progress: Callable[[dict[str, Any]], None] | None = None, init: str | Path | None = None) -> Path:
+               progress: Callable[[dict[str, Any]], None] | None = None, init: str | Path | None = None,
+               stop_after: str | None = None) -> Path:
     """Train the curriculum into ``out_dir``, resuming from its checkpoint if one is there.
 
     A finished run (``curriculum_complete`` in the checkpoint, e.g. after model selection
     replaced it with an earlier stage's policy) is left as it is. ``init``: a checkpoint
     (e.g. a behaviour clone) to start from instead of the curriculum's imitation stages; its
     normaliser stays frozen, its critic is fitted on its own first batch, and its
-    exploration noise starts at ``config.init_log_std``.
+    exploration noise starts at ``config.init_log_std``. ``stop_after``: a stage's name; the
+    run ends once that stage is done (e.g. the behaviour clone alone), and resumes from there.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -164,6 +166,8 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
     t_start = time.perf_counter() - elapsed
     while stage_index < len(stages):
         if done:
+            if stages[stage_index].name == stop_after:
+                break
             stage_index, stage_iter, done = stage_index + 1, 0, False
             continue
         stage = stages[stage_index]

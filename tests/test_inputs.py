@@ -207,6 +207,7 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
         _refused(["render", "--controller", "scripted"] + extra)
     _refused(["train", "base", "--out", str(a_file)])
     _refused(["train", "base", "--batch", "0", "--out", str(tmp_path / "b")])
+    _refused(["train", "base", "--stop-after", "no-such-stage", "--out", str(tmp_path / "b")])
     # study commands: bad counts, ports, a study that does not exist
     spec = tmp_path / "spec.toml"
     spec.write_text(SPEC_OK.format(base=base))

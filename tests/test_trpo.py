@@ -172,6 +172,22 @@ def test_training_resumes_after_an_interruption_to_the_same_result(tmp_path) -> 
         assert torch.equal(pa_, pb)
 
 
+def test_a_run_stopped_after_a_stage_resumes_from_it(tmp_path) -> None:
+    cur = tmp_path / "cur.toml"
+    cur.write_text(TINY)
+    cfg = TRPOConfig(batch_actions=200, seed=1)
+    import pandas as pd
+
+    first = train_base(tmp_path / "run", cur, cfg, workers=0, stop_after="flat")
+    assert pd.read_parquet(first / "log.parquet")["stage"].tolist() == ["flat"] * 2
+    rest = train_base(tmp_path / "run", cur, cfg, workers=0)
+    assert pd.read_parquet(rest / "log.parquet")["stage"].tolist() == ["flat"] * 2 + ["step"] * 2
+    straight, _ = checkpoint.load(train_base(tmp_path / "straight", cur, cfg, workers=0))
+    resumed, _ = checkpoint.load(rest)
+    for pa_, pb in zip(straight.policy.parameters(), resumed.policy.parameters(), strict=True):
+        assert torch.equal(pa_, pb)
+
+
 def test_fine_tune_starts_from_a_checkpoint_on_a_changed_design(tmp_path) -> None:
     cur = tmp_path / "cur.toml"
     cur.write_text(TINY)

@@ -47,10 +47,16 @@ def train() -> None:
               help="end by keeping the stage whose policy climbs best on validation episodes")
 @click.option("--init", "init_dir", type=click.Path(file_okay=False), default=None,
               help="start from this checkpoint (e.g. a behaviour clone) instead of the imitation stages")
-def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, max_kl, select, init_dir) -> None:
+@click.option("--stop-after", default=None, metavar="STAGE",
+              help="end once this stage is done (no model selection), e.g. imitate-scripted for the clone alone")
+def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, max_kl, select, init_dir,
+                   stop_after) -> None:
     """Run (or resume) the curriculum; per-iteration log in OUT/log.parquet."""
     console = Console(stderr=True)
     stages = load_curriculum(curriculum)  # a bad file is refused before any work
+    names = [s.name for s in stages]
+    if stop_after is not None and stop_after not in names:
+        raise OptionError("--stop-after", stop_after, f"the name of a stage of the curriculum: {', '.join(names)}")
     check_writable_dir("--out", out_dir)
     if init_dir is not None:
         check(init_dir, "--init")
@@ -68,8 +74,8 @@ def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_s
                       f"{row['sample_s'] + row['update_s']:4.1f} s/it  left <= {row['time_left_s'] / 60:5.1f} min")
 
     cfg = TRPOConfig(seed=seed, batch_actions=batch_actions, init_log_std=init_log_std, max_kl=max_kl)
-    train_base(out_dir, curriculum, cfg, workers=workers, progress=show, init=init_dir)
-    if select and not read_meta(out_dir).get("curriculum_complete"):
+    train_base(out_dir, curriculum, cfg, workers=workers, progress=show, init=init_dir, stop_after=stop_after)
+    if select and stop_after is None and not read_meta(out_dir).get("curriculum_complete"):
         select_stage(out_dir, stages, workers=workers)
     click.echo(f"checkpoint: {out_dir}")
 
