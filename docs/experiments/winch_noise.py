@@ -1,6 +1,6 @@
 """The scripted climber with Gaussian noise on chosen action dimensions (policies/base/README.md).
 
-python policies/base/clone-ablation/winch_noise.py III 200 0.05
+python docs/experiments/winch_noise.py III 200 0.05
 prints primitive-III success with noise on the legs of each robot, the winch, the magnets.
 """
 
