@@ -178,6 +178,28 @@ def test_scripted_climber_gains_act_where_they_say() -> None:
     assert action[4] == 0.0 and action[:2].tolist() == pytest.approx([gains.wait_speed] * 2)
 
 
+def test_the_winch_margin_drives_the_robots_exactly_as_a_floored_law() -> None:
+    """Below-zero winch commands are labels for a clone, not pulls: the same climb, bit for bit."""
+    climber = ScriptedClimber()
+    runs = []
+    for floor in (False, True):
+        env = ClimbEnv(PAPER, EnvConfig(start="II", horizon_actions=150))
+        obs, _ = env.reset(seed=0)
+        trace, below = [], 0
+        for _ in range(150):
+            a = climber.act(obs)
+            below += a[4] < 0
+            if floor:
+                a[4] = max(a[4], 0.0)
+            obs, r, term, trunc, info = env.step(a)
+            trace.append(obs)
+            if term or trunc:
+                break
+        runs.append((np.array(trace), below))
+    assert runs[0][1] > 0  # the margin was used: the nose passed the target pitch
+    assert np.array_equal(runs[0][0], runs[1][0])
+
+
 def test_cooperation_is_needed_a_lone_robot_and_an_unconnected_pair_do_not_climb() -> None:
     """The premise of the project: at most 5% (here at most 1 of 20) without the partner or connections."""
     for name, (actor, config) in premise_configs().items():

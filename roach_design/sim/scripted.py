@@ -50,13 +50,16 @@ class ScriptedClimber:
         back_speed = self.climb_back_speed if clipped else self.speed if aligned or not near else self.approach_speed
         front = self._drive(obs[YAW1], obs[Y1], front_speed)
         back = self._drive(obs[YAW2], obs[Y2], back_speed)
-        # The winch law, written without a floor at zero: the environment pulls max(command, 0)
-        # and only while clipped on, so this drives the robots exactly as the law floored at zero did,
-        # but "no pull" now has a margin (the command falls below zero as the nose passes
-        # the target). A clone's small regression errors then stay "no pull": noise of std
-        # 0.05 on the command alone cuts the climber's primitive-III success from 75.5% to 52.5%.
-        nose_up = -float(obs[PITCH1])
-        tension = min(max(self.tension_gain * (self.pitch_target_rad - nose_up), -1.0), self.max_tension)
+        # Once clipped on, the winch law is written without a floor at zero: the environment
+        # pulls max(command, 0), so this drives the robots exactly as the law floored at zero
+        # did, but "no pull" now has a margin (the command falls below zero as the nose passes
+        # the target) for a clone's regression errors. Noise of std 0.05 on the command alone
+        # cuts the climber's primitive-III success from 75.5% to 52.0%. Before clip-on the
+        # command stays 0: the environment applies the command of the step that clips it on.
+        tension = 0.0
+        if clipped:
+            nose_up = -float(obs[PITCH1])
+            tension = min(max(self.tension_gain * (self.pitch_target_rad - nose_up), -1.0), self.max_tension)
         return np.array([*front, *back, tension, 1.0, 1.0], dtype=np.float32)
 
     __call__ = act
