@@ -128,7 +128,10 @@ def test_tether_clips_on_at_the_step_and_everything_releases_at_the_edge() -> No
         if info["termination"] == "success":
             break
     assert info["termination"] == "success"
-    assert obs[CONNECTIONS].tolist() == [0, 0, 0, 0] and not env.ix.tether_attached()
+    # released: magnets off, rope unclipped, winch idle (the observed tension is the level
+    # applied during that last step, before the release)
+    assert obs[CONNECTIONS][:3].tolist() == [0, 0, 0] and not env.ix.tether_attached()
+    assert env.data.ctrl[env.ix.tether] == 0.0
 
 
 def test_each_outcome_is_reached_by_a_scripted_motion() -> None:
@@ -167,15 +170,18 @@ def test_scripted_climber_climbs_the_5cm_step_from_primitive_ii() -> None:
 
 
 def test_scripted_climber_gains_act_where_they_say() -> None:
-    """The climb gains apply once the tether is clipped on, and the winch command is capped."""
+    """The climb gains apply once the tether is clipped on; the winch command is capped (and
+    ignored by the environment until the rope is clipped on)."""
     obs = np.zeros(OBS_DIM, np.float32)
     obs[INDEX["connections.tether_attached"]] = 1.0  # clipped on, level: the winch wants to pull
     gains = ScriptedClimber(max_tension=0.4, climb_front_speed=0.5, climb_back_speed=0.7, tension_gain=10.0)
     action = gains.act(obs)
     assert action[4] == pytest.approx(0.4) and action[:4].tolist() == pytest.approx([0.5, 0.5, 0.7, 0.7])
-    obs[INDEX["connections.tether_attached"]] = 0.0  # not yet clipped: waiting for the partner, no pull
+    obs[INDEX["connections.tether_attached"]] = 0.0  # not yet clipped: waiting for the partner
     action = gains.act(obs)
-    assert action[4] == 0.0 and action[:2].tolist() == pytest.approx([gains.wait_speed] * 2)
+    assert action[4] == pytest.approx(0.4) and action[:2].tolist() == pytest.approx([gains.wait_speed] * 2)
+    obs[INDEX["front.pitch"]] = -1.0  # nose up past the target: the command goes below zero
+    assert gains.act(obs)[4] < 0.0
 
 
 def test_the_winch_margin_drives_the_robots_exactly_as_a_floored_law() -> None:

@@ -50,16 +50,14 @@ class ScriptedClimber:
         back_speed = self.climb_back_speed if clipped else self.speed if aligned or not near else self.approach_speed
         front = self._drive(obs[YAW1], obs[Y1], front_speed)
         back = self._drive(obs[YAW2], obs[Y2], back_speed)
-        # Once clipped on, the winch law is written without a floor at zero: the environment
-        # pulls max(command, 0), so this drives the robots exactly as the law floored at zero
-        # did, but "no pull" now has a margin (the command falls below zero as the nose passes
-        # the target) for a clone's regression errors. Noise of std 0.05 on the command alone
-        # cuts the climber's primitive-III success from 75.5% to 52.0%. Before clip-on the
-        # command stays 0: the environment applies the command of the step that clips it on.
-        tension = 0.0
-        if clipped:
-            nose_up = -float(obs[PITCH1])
-            tension = min(max(self.tension_gain * (self.pitch_target_rad - nose_up), -1.0), self.max_tension)
+        # The winch law, one smooth function of the pitch and written without a floor at zero:
+        # the environment pulls max(command, 0) and only while clipped on, so "no pull" past
+        # the target pitch has a margin for a clone's regression errors, and the clone need
+        # not learn a switch on the clip-on bit. It pulls from the step that clips the tether
+        # on (the environment applies that step's command), one step earlier than the law
+        # that was 0 until clipped on (policies/base/README.md: the two climbers, paired).
+        nose_up = -float(obs[PITCH1])
+        tension = min(max(self.tension_gain * (self.pitch_target_rad - nose_up), -1.0), self.max_tension)
         return np.array([*front, *back, tension, 1.0, 1.0], dtype=np.float32)
 
     __call__ = act
