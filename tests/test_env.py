@@ -128,10 +128,8 @@ def test_tether_clips_on_at_the_step_and_everything_releases_at_the_edge() -> No
         if info["termination"] == "success":
             break
     assert info["termination"] == "success"
-    # released: magnets off, rope unclipped, winch idle (the observed tension is the level
-    # applied during that last step, before the release)
-    assert obs[CONNECTIONS][:3].tolist() == [0, 0, 0] and not env.ix.tether_attached()
-    assert env.data.ctrl[env.ix.tether] == 0.0
+    assert obs[CONNECTIONS].tolist() == [0, 0, 0, 0] and not env.ix.tether_attached()
+    assert env.data.ctrl[env.ix.tether] == 0.0  # the winch itself is idle, not only its observation
 
 
 def test_each_outcome_is_reached_by_a_scripted_motion() -> None:

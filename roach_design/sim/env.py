@@ -220,7 +220,6 @@ class ClimbEnv:
         self._released = False
         self._switched = np.zeros(2, bool)  # what the EPMs are set to
         self._magnets_on = np.zeros(2, bool)  # engaged: switched on and pulling (observed)
-        self._tether_level = 0.0
         self._lateral_count = 0
         self._t = 0
         self._states: list[Outcome] = []
@@ -313,8 +312,7 @@ class ClimbEnv:
                 and ix.tether_length(d) <= self.design.tether.length_m  # a rope that reaches
                 and self._front_touches_obstacle()):
             ix.attach_tether(True)
-        self._tether_level = float(max(a[4], 0.0)) if ix.tether_attached() else 0.0
-        ix.set_tether(d, self._tether_level)
+        ix.set_tether(d, max(a[4], 0.0) if ix.tether_attached() else 0.0)
 
     def _update_release(self) -> None:
         """All connections let go once the front robot's hind end nears the edge."""
@@ -422,7 +420,8 @@ class ClimbEnv:
             o[k + 6:k + 9] = self._euler[r]
             o[k + 9:k + 11] = (d.qpos[list(ri.crank_qpos)] + math.pi) % (2 * math.pi) - math.pi
         o[OBSTACLE] = (OBSTACLE_CODES[g.kind], g.size, g.foot_x if math.isfinite(g.foot_x) else 0.0)
-        o[CONNECTIONS] = (self._magnets_on[0], self._magnets_on[1], ix.tether_attached(), self._tether_level)
+        # the tension observed is the winch's command as the model holds it (0 once released)
+        o[CONNECTIONS] = (self._magnets_on[0], self._magnets_on[1], ix.tether_attached(), d.ctrl[ix.tether])
         return o
 
     # --- initial states -------------------------------------------------------------
