@@ -8,7 +8,7 @@ from pathlib import Path
 
 from roach_design.core import checks
 from roach_design.core.design import Design, read_toml
-from roach_design.core.errors import SpecError
+from roach_design.core.errors import OptionError, SpecError
 from roach_design.core.limits import MAX_EPISODES, MAX_HORIZON_S, MAX_ITERATIONS
 from roach_design.sim.env import CONTROL_DT_S, EnvConfig, RewardWeights
 
@@ -132,3 +132,10 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
 def final_stage(path: str | Path | None = None) -> Stage:
     """The curriculum's last stage: the task the base policy ends on and fine-tunes continue."""
     return load_curriculum(path)[-1]
+
+
+def check_stage_name(stages: list[Stage], name: str | None, option: str = "--stop-after") -> None:
+    """Refuse a stage name the curriculum lacks before any training is done (None: no stage named)."""
+    names = [s.name for s in stages]
+    if name is not None and name not in names:
+        raise OptionError(option, name, f"the name of a stage of the curriculum: {', '.join(names)}")

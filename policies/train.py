@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import torch
 
 from policies import checkpoint
-from policies.curriculum import Stage, load_curriculum
+from policies.curriculum import Stage, check_stage_name, load_curriculum
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.design import Design
 from roach_design.core.seeding import ACTOR_STREAM, path_seed, stream_rng
@@ -139,9 +139,10 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
     exploration noise starts at ``config.init_log_std``. ``stop_after``: a stage's name; the
     run ends once that stage is done (e.g. the behaviour clone alone), and resumes from there.
     """
+    stages = load_curriculum(curriculum)
+    check_stage_name(stages, stop_after)  # refused before the output folder is made
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    stages = load_curriculum(curriculum)
     base = base_design or Design()
     rows = _read_log(out)
     if (out / checkpoint.META).exists():

@@ -16,7 +16,7 @@ from policies.networks import PolicySnapshot, RunningNorm
 from policies.train import train_base
 from policies.trpo import TRPO, LocalSampler, TRPOConfig, conjugate_gradient, gaussian_kl
 from roach_design.core.design import Design
-from roach_design.core.errors import CheckpointError, SpecError, UserError
+from roach_design.core.errors import CheckpointError, OptionError, SpecError, UserError
 
 SMALL = TRPOConfig(batch_actions=1600, discount=0.99, seed=3, init_log_std=-0.5)
 
@@ -186,6 +186,14 @@ def test_a_run_stopped_after_a_stage_resumes_from_it(tmp_path) -> None:
     resumed, _ = checkpoint.load(rest)
     for pa_, pb in zip(straight.policy.parameters(), resumed.policy.parameters(), strict=True):
         assert torch.equal(pa_, pb)
+
+
+def test_an_unknown_stop_after_stage_is_refused_before_any_work(tmp_path) -> None:
+    cur = tmp_path / "cur.toml"
+    cur.write_text(TINY)
+    with pytest.raises(OptionError, match="no-such-stage.*flat, step"):
+        train_base(tmp_path / "run", cur, TRPOConfig(batch_actions=200, seed=1), workers=0, stop_after="no-such-stage")
+    assert not (tmp_path / "run").exists()
 
 
 def test_fine_tune_starts_from_a_checkpoint_on_a_changed_design(tmp_path) -> None:

@@ -8,7 +8,7 @@ import click
 from rich.console import Console
 
 from policies.checkpoint import check, read_meta
-from policies.curriculum import load_curriculum
+from policies.curriculum import check_stage_name, load_curriculum
 from policies.finetune import FineTuneTask, fine_tune
 from policies.train import train_base
 from policies.trpo import TRPOConfig
@@ -54,9 +54,7 @@ def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_s
     """Run (or resume) the curriculum; per-iteration log in OUT/log.parquet."""
     console = Console(stderr=True)
     stages = load_curriculum(curriculum)  # a bad file is refused before any work
-    names = [s.name for s in stages]
-    if stop_after is not None and stop_after not in names:
-        raise OptionError("--stop-after", stop_after, f"the name of a stage of the curriculum: {', '.join(names)}")
+    check_stage_name(stages, stop_after)
     check_writable_dir("--out", out_dir)
     if init_dir is not None:
         check(init_dir, "--init")
