@@ -132,6 +132,19 @@ def test_tether_clips_on_at_the_step_and_everything_releases_at_the_edge() -> No
     assert env.data.ctrl[env.ix.tether] == 0.0  # the winch itself is idle, not only its observation
 
 
+def test_primitive_iii_starts_pitched_up_and_docked_not_inside_the_back_robot() -> None:
+    # Placed by the centre line, the pitched front robot's rear leaned a centimetre into the
+    # back robot, and the contact solver threw it flat before the first action (0.02 rad).
+    for design in (Design(), EARLIER):
+        env = ClimbEnv(design, EnvConfig(start="III"))
+        for seed in range(3):
+            obs, info = env.reset(seed=seed)
+            assert -obs[INDEX["front.pitch"]] > 0.3 and info["outcome"] == "Pitched Up"
+            assert obs[MAGNETS[0]] == 1 and obs[MAGNETS[1]] == 1  # docked: both pairs engaged
+    with pytest.raises(OptionError, match=r"iii_overhang_m.*0.02, 0.01.*low <= high"):
+        EnvConfig(start="III", iii_overhang_m=(0.02, 0.01))
+
+
 def test_each_outcome_is_reached_by_a_scripted_motion() -> None:
     # Start: nobody moves
     _, info = run(ClimbEnv(Design(), EnvConfig(start="train", horizon_actions=10)), Constant(ZERO))
@@ -139,8 +152,10 @@ def test_each_outcome_is_reached_by_a_scripted_motion() -> None:
     # Aligned: primitive II's start, magnets held, legs still
     _, info = run(ClimbEnv(Design(), EnvConfig(start="II", horizon_actions=10)), Constant([0, 0, 0, 0, 0, 1, 1]))
     assert info["outcome"] == "Aligned"
-    # Pitched Up then Success: the scripted climber from primitive III's start
-    _, info = run(ClimbEnv(EARLIER, EnvConfig(start="III", horizon_actions=150)), ScriptedClimber())
+    # Pitched Up then Success: the scripted climber from primitive III's start, the front
+    # hips at the edge (a placement it climbs from; the scenario draws the overhang)
+    at_hips = EnvConfig(start="III", horizon_actions=150, iii_overhang_m=(0.015, 0.015))
+    _, info = run(ClimbEnv(Design(), at_hips), ScriptedClimber())
     assert info["states"][0] == "Pitched Up" and info["outcome"] == "Success" and info["termination"] == "success"
     # Lateral: the front robot spins in place
     _, info = run(ClimbEnv(Design(), EnvConfig(start="train", horizon_actions=100)), Constant([1, -1, 0, 0, 0, 0, 0]))
@@ -180,6 +195,26 @@ def test_scripted_climber_gains_act_where_they_say() -> None:
     assert action[4] == pytest.approx(0.4) and action[:2].tolist() == pytest.approx([gains.wait_speed] * 2)
     obs[INDEX["front.pitch"]] = -1.0  # nose up past the target: the command goes below zero
     assert gains.act(obs)[4] < 0.0
+
+
+def test_scripted_climber_switches_its_magnets_off_only_while_docked_at_the_face() -> None:
+    obs = np.zeros(OBS_DIM, np.float32)
+    climber = ScriptedClimber()
+    assert climber.act(obs)[5:].tolist() == [1.0, 1.0]  # approaching: on, to dock
+    obs[INDEX["connections.tether_attached"]] = 1.0  # clipped on, nose level: off, so the nose can rise
+    assert climber.act(obs)[5:].tolist() == [-1.0, -1.0]
+    obs[INDEX["front.pitch"]] = -(climber.magnets_off_below_rad + 0.01)  # nose up: on again, to push square
+    assert climber.act(obs)[5:].tolist() == [1.0, 1.0]
+
+
+def test_switching_the_magnets_off_while_docked_lifts_more_noses_on_the_same_episodes() -> None:
+    """The measured reason for the rule (200 episodes: 20.5% -> 45.5%, docked to the horizon 59% -> 1.5%)."""
+    on = ScriptedClimber(magnets_off_below_rad=float("-inf"))
+    env = ClimbEnv(Design(), EnvConfig(start="II", horizon_actions=100))
+    climbers = {"on": on, "off": ScriptedClimber()}
+    paths = {name: [run_path(env, c, seed) for seed in range(8)] for name, c in climbers.items()}
+    docked = {name: sum(p.info["outcome"] == "Aligned" for p in ps) for name, ps in paths.items()}
+    assert docked["off"] + 3 <= docked["on"]
 
 
 def test_the_winch_margin_drives_the_robots_exactly_as_a_floored_law() -> None:

@@ -104,6 +104,12 @@ class EnvConfig:
     horizon_actions: int = 100  # 10 s for training; evaluation uses longer horizons
     back_start_xy_m: tuple[float, float] = PAPER_BACK_START_XY_M  # primitive I's (x2, y2)
     start_noise_m: float = 0.01
+    # primitive III: how far the pitched-up front robot's nose reaches past the edge, drawn
+    # per episode, from the nose at the edge to the front hips about 1 cm over the top (the
+    # paper's end of II: "the front legs of the front robot on top of the step"). The climb
+    # is a knife edge in it (scripted climber, 40 episodes each: 0% at 0, 100% at 15 mm,
+    # 2.5% at 25 mm), so a single placement would measure the placement, not the climber.
+    iii_overhang_m: tuple[float, float] = (0.0, 0.025)
     start_yaw_noise_rad: float = math.radians(15.0)
     lateral_yaw_rad: float = math.radians(60.0)  # heading beyond this for 1 s: Lateral
     lateral_hold_actions: int = 10
@@ -128,6 +134,9 @@ class EnvConfig:
             a, b = RANDOMIZABLE[name]
             if not (math.isfinite(lo) and math.isfinite(hi) and a <= lo <= hi <= b):
                 raise OptionError(f"task.randomize.{name}", [lo, hi], f"[low, high] with {a:g} <= low <= high <= {b:g}")
+        lo, hi = self.iii_overhang_m
+        if not (0.0 <= lo <= hi <= 0.05):
+            raise OptionError("iii_overhang_m", list(self.iii_overhang_m), "[low, high], 0 <= low <= high <= 0.05 m")
         if self.start not in (*STARTS, MIX):
             raise OptionError("start", self.start, f"one of {', '.join((*STARTS, MIX))}")
         if self.reward not in REWARD_TERMS:
@@ -339,6 +348,20 @@ class ClimbEnv:
         hit |= (pairs[:, 1] == self.ix.obstacle) & self._front_geoms[pairs[:, 0]]
         return bool(hit.any())
 
+    def _back_off(self, clearance_m: float) -> None:
+        """Move the back robot straight back until no part of it is inside the front robot."""
+        m, d = self.model, self.data
+        front, back = self._front_geoms, self._robot_geom_ids(BACK)
+        x = self.ix.robots[BACK].qpos
+        for _ in range(20):
+            mujoco.mj_forward(m, d)
+            c = d.contact  # this instant's ncon contacts, as arrays
+            between = (front[c.geom1] & back[c.geom2]) | (back[c.geom1] & front[c.geom2])
+            deepest = float(c.dist[between].min()) if between.any() else 0.0
+            if deepest >= 0.0:
+                return
+            d.qpos[x] -= clearance_m - deepest
+
     def _robot_geom_ids(self, robot: str) -> np.ndarray:
         """Boolean mask over geoms: True for the geoms of ``robot``."""
         body_ids = [b for b in range(self.model.nbody) if self.model.body(b).name.startswith(f"{robot}/")]
@@ -478,9 +501,10 @@ class ClimbEnv:
             ix.place(d, BACK, x1 - length - gap, d.qpos[ix.robots[FRONT].qpos + 1], z0, yaw=0.0)
         else:
             h = g.top_z
-            pitch = -math.asin(min(0.95, (h + 0.004) / length)) if g.kind == "step" else -g.size
-            # nose resting on the edge, hind legs on the floor
-            x1 = edge - 0.5 * length * math.cos(pitch) - 0.004
+            over = rng.uniform(*self.config.iii_overhang_m) if g.kind == "step" else 0.0
+            pitch = -math.asin(min(0.95, (h + 0.004) / (length - over))) if g.kind == "step" else -g.size
+            # hind legs on the floor, the underside resting on the edge with the nose ``over`` past it
+            x1 = edge - 0.5 * length * math.cos(pitch) - 0.004 + over * math.cos(pitch)
             z1 = z0 + 0.5 * length * math.sin(-pitch)
             q = np.array([math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0])
             a = ix.robots[FRONT].qpos
@@ -488,6 +512,10 @@ class ClimbEnv:
             d.qpos[a + 3:a + 7] = q
             rear_x = x1 - 0.5 * length * math.cos(pitch)
             ix.place(d, BACK, rear_x - 0.5 * length - gap, d.qpos[a + 1], z0)
+            # the pitched front robot's rear face leans back into a back robot placed by the
+            # centre line: without this the two start a centimetre inside each other, and the
+            # contact solver throws the front robot flat before the first action
+            self._back_off(MAGNET_PROUD_M)
             ix.attach_tether(True)
         # magnets switched on from the start, pulled together for a moment before control
         for k in range(2):

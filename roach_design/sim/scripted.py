@@ -7,8 +7,9 @@ It reads only the environment's observation, so it plugs in wherever a policy do
   10 cm, until the magnets engage; magnets always asked on.
 * II, pitch up: once the tether is clipped on (front robot touched the step) the winch
   pulls with a tension that falls as the front robot's nose-up pitch nears a target (and
-  stops past it), so
-  the pull raises the nose without flipping the robot over backwards.
+  stops past it), so the pull raises the nose without flipping the robot over backwards.
+  Until the nose is up a little, both magnets are off: held flush, the real magnets
+  resist the rotation, and with them on the pair mostly sits docked at the step face.
 * III, push: the back robot keeps running into the front robot's rear; after the
   environment releases every connection the front robot runs on along the top.
 """
@@ -38,6 +39,9 @@ class ScriptedClimber:
     max_tension: float = 1.0  # the winch command's cap, a fraction of the design's maximum tension
     climb_front_speed: float = 1.0  # leg speeds once the tether is clipped on (pitching up, pushing)
     climb_back_speed: float = 1.0
+    # magnets off while clipped on and the nose is up less than this (docked at the face):
+    # primitive II 20.5% -> 45.5% (policies/base/README.md, docs/experiments/ii_behaviours.py)
+    magnets_off_below_rad: float = 0.15
 
     def start_path(self, seed: int) -> None:
         """Deterministic: nothing to seed."""
@@ -58,7 +62,8 @@ class ScriptedClimber:
         # that was 0 until clipped on (policies/base/README.md: the two climbers, paired).
         nose_up = -float(obs[PITCH1])
         tension = min(max(self.tension_gain * (self.pitch_target_rad - nose_up), -1.0), self.max_tension)
-        return np.array([*front, *back, tension, 1.0, 1.0], dtype=np.float32)
+        magnets = -1.0 if clipped and nose_up < self.magnets_off_below_rad else 1.0
+        return np.array([*front, *back, tension, magnets, magnets], dtype=np.float32)
 
     __call__ = act
 
