@@ -107,8 +107,9 @@ class EnvConfig:
     # primitive III: how far the pitched-up front robot's nose reaches past the edge, drawn
     # per episode, from the nose at the edge to the front hips about 1 cm over the top (the
     # paper's end of II: "the front legs of the front robot on top of the step"). The climb
-    # is a knife edge in it (scripted climber, 40 episodes each: 0% at 0, 100% at 15 mm,
-    # 2.5% at 25 mm), so a single placement would measure the placement, not the climber.
+    # is a knife edge in it (scripted climber, 40 episodes each at 0/5/10/15/20/25 mm:
+    # 0/75/50/100/5/0%, docs/experiments/iii_overhang.py), so a single placement would
+    # measure the placement, not the climber.
     iii_overhang_m: tuple[float, float] = (0.0, 0.025)
     start_yaw_noise_rad: float = math.radians(15.0)
     lateral_yaw_rad: float = math.radians(60.0)  # heading beyond this for 1 s: Lateral
