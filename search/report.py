@@ -14,6 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import optuna  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from roach_design.evaluation.stats import verdict as paired_verdict  # noqa: E402
 from search import study as studies  # noqa: E402
 from search.spec import secondary_value  # noqa: E402
 from search.store import ResultStore  # noqa: E402
@@ -100,8 +101,9 @@ def _result_lines(name: str, storage: str | None) -> list[str]:
         return [f"Not confirmed yet: the best screened design is trial #{b['trial']} at "
                 f"{b['screening_success_rate']:.1%}; screening is not a result ('study confirm {name}').", ""]
     d, base = s["improvement_ci95"], s["baseline"]
-    verdict = ("better than the baseline" if d[0] > 0 else "worse than the baseline" if d[1] < 0
-               else "not distinguishable from the baseline (the paired interval includes 0)")
+    verdict = {"better": "better than the baseline", "worse": "worse than the baseline",
+               "not distinguishable": "not distinguishable from the baseline (the paired interval includes 0, "
+                                      "or McNemar's p is 0.05 or more)"}[paired_verdict(d, s["mcnemar_p"])]
     lines = ["## Result (confirmed on fresh seeds)", "",
              f"Best confirmed design: trial #{b['trial']}{' (the baseline itself)' if b['is_baseline'] else ''}, "
              f"success {b['confirmed_success_rate']:.1%} (95% Wilson {b['confirmed_ci95'][0]:.1%} to "

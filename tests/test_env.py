@@ -247,6 +247,16 @@ def test_cooperation_is_needed_a_lone_robot_and_an_unconnected_pair_do_not_climb
         assert not any(p.info.get("termination") == "unstable" for p in paths), name
 
 
+def test_a_paired_difference_counts_only_when_interval_and_mcnemar_agree() -> None:
+    from roach_design.evaluation.stats import paired_difference, verdict
+
+    five_of_five = paired_difference([True] * 24, [True] * 19 + [False] * 5)  # the quickstart's confirmation
+    assert five_of_five["ci95"][0] > 0 and five_of_five["mcnemar_p"] > 0.05
+    assert verdict(five_of_five["ci95"], five_of_five["mcnemar_p"]) == "not distinguishable"
+    assert verdict([0.1, 0.3], 0.001) == "better" and verdict([-0.3, -0.1], 0.001) == "worse"
+    assert verdict([-0.1, 0.2], 0.5) == "not distinguishable"
+
+
 def test_wilson_interval() -> None:
     assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == pytest.approx(1.0)
     lo, hi = wilson_interval(50, 100)

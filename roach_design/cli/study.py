@@ -10,6 +10,7 @@ import optuna
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from roach_design.cli.common import PORT, SECONDS, TRIAL_WORKERS, TRIALS, WORKERS, Finite, out_dir_option
+from roach_design.evaluation.stats import verdict as paired_verdict
 from search.report import report
 from search.study import confirm, create, dashboard, export_best, run, run_dir, status, worker
 
@@ -143,7 +144,8 @@ def _print_status(name, storage, as_json) -> None:
         bci = base["confirmed_ci95"]
         click.echo(f"  baseline #{base['trial']}: {base['confirmed_success_rate']:.1%} (95% CI {bci[0]:.1%} to "
                    f"{bci[1]:.1%}) on the same episodes")
-        verdict = "better" if d[0] > 0 else ("worse" if d[1] < 0 else "not distinguishable from the baseline")
+        verdict = {"not distinguishable": "not distinguishable from the baseline"}.get(
+            v := paired_verdict(d, s["mcnemar_p"]), v)
         if b["is_baseline"]:
             click.echo("  the baseline itself is the best confirmed design")
         else:

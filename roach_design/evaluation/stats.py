@@ -35,3 +35,14 @@ def paired_difference(a: list[bool], b: list[bool], z: float = 1.959964) -> dict
     p = binomtest(n10, n10 + n01, 0.5).pvalue if n10 + n01 else 1.0
     return {"difference": diff, "ci95": [diff - z * se, diff + z * se], "mcnemar_p": float(p),
             "a_only": n10, "b_only": n01, "episodes": n}
+
+
+def verdict(ci95: list[float] | tuple[float, float], mcnemar_p: float, alpha: float = 0.05) -> str:
+    """"better", "worse" or "not distinguishable": a paired difference counts only when its
+    interval excludes 0 and McNemar's exact test agrees; on a handful of discordant pairs the
+    normal interval can exclude 0 while the exact test does not (5 of 5: p = 0.06)."""
+    if mcnemar_p < alpha and ci95[0] > 0:
+        return "better"
+    if mcnemar_p < alpha and ci95[1] < 0:
+        return "worse"
+    return "not distinguishable"
