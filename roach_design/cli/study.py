@@ -144,8 +144,9 @@ def _print_status(name, storage, as_json) -> None:
         bci = base["confirmed_ci95"]
         click.echo(f"  baseline #{base['trial']}: {base['confirmed_success_rate']:.1%} (95% CI {bci[0]:.1%} to "
                    f"{bci[1]:.1%}) on the same episodes")
-        verdict = {"not distinguishable": "not distinguishable from the baseline"}.get(
-            v := paired_verdict(d, s["mcnemar_p"]), v)
+        verdict = paired_verdict(d, s["mcnemar_p"])
+        if verdict == "not distinguishable":
+            verdict += " from the baseline"
         if b["is_baseline"]:
             click.echo("  the baseline itself is the best confirmed design")
         else:

@@ -211,6 +211,7 @@ class ClimbEnv:
         # a pair counts as engaged while it pulls at least this (10% of its contact pull)
         self._engaged_pull_n = ENGAGED_FRACTION * self.ix.magnet_pull(0.0)
         self._front_geoms = self._robot_geom_ids(FRONT)
+        self._back_geoms = self._robot_geom_ids(BACK)
         self._rng = stream_rng(seed, ENV_STREAM) if seed is not None else np.random.default_rng()
         self._nominal = {"friction": self.model.geom_friction.copy(), "solref": self.model.geom_solref.copy(),
                          "gain": self.model.actuator_gainprm.copy(), "force": self.model.actuator_forcerange.copy()}
@@ -352,7 +353,7 @@ class ClimbEnv:
     def _back_off(self, clearance_m: float) -> None:
         """Move the back robot straight back until no part of it is inside the front robot."""
         m, d = self.model, self.data
-        front, back = self._front_geoms, self._robot_geom_ids(BACK)
+        front, back = self._front_geoms, self._back_geoms
         x = self.ix.robots[BACK].qpos
         for _ in range(20):
             mujoco.mj_forward(m, d)
