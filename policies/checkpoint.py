@@ -18,10 +18,15 @@ from policies.networks import PolicySnapshot
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.errors import CheckpointError
 from roach_design.sim.env import ACT_DIM
-from roach_design.sim.obs import OBS_DIM
+from roach_design.sim.obs import DESIGN, LEGACY_OBS_DIM, OBS_DIM
 
 WEIGHTS, META = "weights.npz", "checkpoint.json"
 FORMAT = "roach-design-trpo/1"
+
+
+def robot_trpo(config: TRPOConfig | None = None) -> TRPO:
+    """A trainer for the robots' observation (its design block arrives scaled, never normalised)."""
+    return TRPO(OBS_DIM, ACT_DIM, config, prescaled=DESIGN)
 
 
 def _module_arrays(prefix: str, module: torch.nn.Module) -> dict[str, np.ndarray]:
@@ -86,6 +91,23 @@ def _arrays(d: Path, option: str) -> dict[str, np.ndarray]:
                               f"a complete weights archive ({type(exc).__name__}: {exc or 'empty file'})") from None
 
 
+def _widen(arrays: dict[str, np.ndarray], old: int, new: int) -> dict[str, np.ndarray]:
+    """A checkpoint from before the design block, given zero weights on it: the same function.
+
+    The first layers of policy and critic (and the critic's Adam moments) gain zero
+    columns; the normaliser gains mean 0, variance 1 (the block arrives scaled).
+    """
+    out = dict(arrays)
+    for k, v in arrays.items():
+        first = k in ("policy.mean_net.0.weight", "value.net.0.weight") or k.startswith("adam.")
+        if first and v.ndim == 2 and v.shape[1] == old:
+            out[k] = np.concatenate([v, np.zeros((v.shape[0], new - old), v.dtype)], axis=1)
+    for k, fill in (("norm.mean", 0.0), ("norm.var", 1.0)):
+        if k in arrays and arrays[k].shape == (old,):
+            out[k] = np.concatenate([arrays[k], np.full(new - old, fill, arrays[k].dtype)])
+    return out
+
+
 def load(directory: str | Path, config: TRPOConfig | None = None, option: str = "--policy",
          dims: tuple[int, int] | None = (OBS_DIM, ACT_DIM)) -> tuple[TRPO, dict[str, Any]]:
     """Rebuild the trainer (policy, value, Adam state, normaliser) from a checkpoint.
@@ -95,7 +117,9 @@ def load(directory: str | Path, config: TRPOConfig | None = None, option: str = 
     """
     d = Path(directory)
     meta = read_meta(d, option)
-    if dims is not None and (meta["obs_dim"], meta["act_dim"]) != tuple(dims):
+    legacy = dims is not None and tuple(dims) == (OBS_DIM, ACT_DIM) and \
+        (meta["obs_dim"], meta["act_dim"]) == (LEGACY_OBS_DIM, ACT_DIM)
+    if dims is not None and not legacy and (meta["obs_dim"], meta["act_dim"]) != tuple(dims):
         raise CheckpointError(option, str(d), f"a policy for {dims[0]} observations and {dims[1]} actions "
                                               f"(this one has {meta['obs_dim']} and {meta['act_dim']})")
     try:  # settings written by an older version take today's defaults for fields they lack
@@ -103,8 +127,12 @@ def load(directory: str | Path, config: TRPOConfig | None = None, option: str = 
         cfg = config or TRPOConfig(**{k: v for k, v in meta["trpo"].items() if k in known})
     except (TypeError, ValueError) as exc:
         raise CheckpointError(option, str(d / META), f"the trainer settings of this version ({exc})") from None
-    algo = TRPO(meta["obs_dim"], meta["act_dim"], cfg)
+    obs_dim = OBS_DIM if legacy else meta["obs_dim"]
+    robot = (obs_dim, meta["act_dim"]) == (OBS_DIM, ACT_DIM)
+    algo = robot_trpo(cfg) if robot else TRPO(obs_dim, meta["act_dim"], cfg)
     arrays = _arrays(d, option)
+    if legacy:
+        arrays = _widen(arrays, LEGACY_OBS_DIM, OBS_DIM)
     try:
         for prefix, module in (("policy", algo.policy), ("value", algo.value)):
             module.load_state_dict({k[len(prefix) + 1:]: torch.as_tensor(v) for k, v in arrays.items()

@@ -10,6 +10,7 @@ from roach_design.core import checks
 from roach_design.core.design import Design, read_toml
 from roach_design.core.errors import OptionError, SpecError
 from roach_design.core.limits import MAX_EPISODES, MAX_HORIZON_S, MAX_ITERATIONS
+from roach_design.core.task import apply_obstacle
 from roach_design.sim.env import CONTROL_DT_S, EnvConfig, RewardWeights
 
 DEFAULT_CURRICULUM = Path(__file__).with_name("curriculum.toml")
@@ -42,6 +43,10 @@ class Stage:
     height_weight: float = RewardWeights.height  # weight of R4's z terms (metres); see curriculum.toml
     yaw_weight: float = RewardWeights.yaw  # p of R3
     success_pays_horizon: bool = False  # see EnvConfig: success ends a training episode with its value
+    # > 0: each TRPO iteration's batch is spread over this many designs drawn afresh from the
+    # design space (roach_design.sim.design_space), on design_obstacles (empty: the stage's own)
+    design_samples: int = 0
+    design_obstacles: tuple[str, ...] = ()
 
     def design(self, base: Design) -> Design:
         return base.replace(**{
@@ -71,7 +76,7 @@ _STAGE_RANGES: dict[str, tuple[float, float]] = {  # numeric fields: allowed [lo
     "min_iterations": (0, MAX_ITERATIONS), "plateau_window": (1, MAX_ITERATIONS), "plateau_tolerance": (0.0, 10.0),
     "imitation_episodes": (1, MAX_EPISODES), "imitation_epochs": (1, MAX_ITERATIONS), "imitation_noise": (0.0, 10.0),
     "imitation_dagger_rounds": (0, 50), "imitation_dagger_episodes": (1, MAX_EPISODES),
-    "height_weight": (0.0, 1e4), "yaw_weight": (0.0, 1e4),
+    "height_weight": (0.0, 1e4), "yaw_weight": (0.0, 1e4), "design_samples": (0, 1000),
 }
 
 
@@ -122,6 +127,9 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
         if stage.kind not in ("trpo", "imitate"):
             raise SpecError(f"stage[{i}].kind", stage.kind, "trpo or imitate")
         stage.design(Design())  # validates obstacle, heights, channel width
+        for k, obstacle in enumerate(stage.imitation_obstacles + stage.design_obstacles):
+            field_name = "imitation_obstacles" if k < len(stage.imitation_obstacles) else "design_obstacles"
+            apply_obstacle(Design(), obstacle, option=f"stage[{i}].{field_name}")
         stage.env_config()  # validates start and reward
         stages.append(stage)
     if not stages:

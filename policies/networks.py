@@ -31,13 +31,18 @@ def mlp(sizes: list[int], out_gain: float = 1.0) -> nn.Sequential:
 
 
 class RunningNorm:
-    """Running mean and variance of observations (Welford, batched), saved in checkpoints."""
+    """Running mean and variance of observations (Welford, batched), saved in checkpoints.
 
-    def __init__(self, dim: int, clip: float = 10.0) -> None:
+    ``fixed``: inputs that arrive already scaled (the design block) keep mean 0 and
+    variance 1; fitted to one design's episodes they would have zero spread.
+    """
+
+    def __init__(self, dim: int, clip: float = 10.0, fixed: slice | None = None) -> None:
         self.mean = np.zeros(dim, np.float64)
         self.var = np.ones(dim, np.float64)
         self.count = 1e-4
         self.clip = clip
+        self.fixed = fixed
 
     def update(self, x: np.ndarray) -> None:
         x = np.asarray(x, np.float64).reshape(-1, self.mean.size)
@@ -46,6 +51,8 @@ class RunningNorm:
         self.mean = self.mean + delta * n / total
         self.var = (self.var * self.count + b_var * n + delta**2 * self.count * n / total) / total
         self.count = total
+        if self.fixed is not None:
+            self.mean[self.fixed], self.var[self.fixed] = 0.0, 1.0
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         z = (np.asarray(x, np.float32) - self.mean.astype(np.float32)) / np.sqrt(self.var + 1e-8).astype(np.float32)

@@ -17,10 +17,9 @@ from policies import checkpoint
 from policies.curriculum import Stage, check_stage_name, load_curriculum
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.design import Design
-from roach_design.core.seeding import ACTOR_STREAM, path_seed, stream_rng
+from roach_design.core.seeding import ACTOR_STREAM, DESIGN_STREAM, path_seed, stream_rng
 from roach_design.core.task import apply_obstacle
-from roach_design.sim.env import ACT_DIM
-from roach_design.sim.obs import OBS_DIM
+from roach_design.sim.design_space import draw_design
 from roach_design.sim.sampling import Sampler
 from roach_design.sim.scripted import ScriptedClimber
 
@@ -162,7 +161,7 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
             algo.policy.log_std.fill_(cfg.init_log_std)
         stage_index, stage_iter, done, elapsed = 0, 0, False, 0.0
     else:
-        algo = TRPO(OBS_DIM, ACT_DIM, config)
+        algo = checkpoint.robot_trpo(config)
         stage_index, stage_iter, done, elapsed = 0, 0, False, 0.0
     t_start = time.perf_counter() - elapsed
     while stage_index < len(stages):
@@ -186,6 +185,8 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
                 continue
             returns = [r["mean_return"] for r in rows if r["stage_index"] == stage_index]
             while stage_iter < stage.max_iterations and not stage.plateaued(returns):
+                if stage.design_samples:
+                    sampler.set_conditions(training_designs(design, stage, algo.config.seed, algo.iteration))
                 stats = algo.train_iteration(sampler)
                 paths = stats.pop("_paths")
                 stage_iter += 1
@@ -204,6 +205,13 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
     if rows:
         learning_curve(out)
     return out
+
+
+def training_designs(design: Design, stage: Stage, seed: int, iteration: int) -> list[Design]:
+    """The designs one iteration of a design stage is spread over: a function of seed and iteration,
+    so a resumed run draws what the uninterrupted one would have."""
+    rng = stream_rng(path_seed(seed, iteration), DESIGN_STREAM)
+    return [draw_design(design, rng, stage.design_obstacles) for _ in range(stage.design_samples)]
 
 
 def learning_curve(out_dir: str | Path) -> Path:

@@ -151,13 +151,15 @@ def gaussian_kl(mu_old: torch.Tensor, log_std_old: torch.Tensor, mu: torch.Tenso
 class TRPO:
     """Policy, value function, observation normaliser and their update."""
 
-    def __init__(self, obs_dim: int, act_dim: int, config: TRPOConfig | None = None) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, config: TRPOConfig | None = None,
+                 prescaled: slice | None = None) -> None:
+        """``prescaled``: observation entries the normaliser leaves as they are (RunningNorm.fixed)."""
         self.config = config or TRPOConfig()
         torch.manual_seed(self.config.seed)
         self.policy = GaussianMLPPolicy(obs_dim, act_dim, self.config.init_log_std)
         self.value = ValueNet(obs_dim)
         self.value_opt = torch.optim.Adam(self.value.parameters(), lr=self.config.value_lr)
-        self.norm = RunningNorm(obs_dim)
+        self.norm = RunningNorm(obs_dim, fixed=prescaled)
         self.iteration = 0
         # Frozen after behaviour cloning: the normaliser is part of the policy's function, and
         # moving it under a policy that was not trained with it degrades that policy.

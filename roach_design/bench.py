@@ -13,6 +13,7 @@ import numpy as np
 import optuna
 import torch
 
+from policies import checkpoint
 from policies.checkpoint import load_actor
 from policies.finetune import FineTuneTask, fine_tune
 from policies.networks import GaussianMLPPolicy, PolicySnapshot, RunningNorm
@@ -64,7 +65,7 @@ def bench_sim(n_actions: int = TRPOConfig.batch_actions, workers: int = 2, seed:
 def bench_trpo(workers: int = 2, seed: int = 0) -> dict[str, Any]:
     """One paper-sized iteration on the environment: where the time goes."""
     torch.set_num_threads(1)
-    algo = TRPO(OBS_DIM, ACT_DIM, TRPOConfig(seed=seed))
+    algo = checkpoint.robot_trpo(TRPOConfig(seed=seed))
     with Sampler(Design(), EnvConfig(start="train"), n_workers=workers) as sampler:
         sampler.collect(algo.actor(), 200, seed=seed + 99)  # warm up
         stats = algo.train_iteration(sampler)

@@ -66,7 +66,7 @@ def test_policy_folders_that_are_not_checkpoints_are_refused(tmp_path) -> None:
     torch.manual_seed(0)
     checkpoint.save(TRPO(PointMass.obs_dim, PointMass.act_dim), tmp_path / "pm")
     res = _cli("evaluate", "--policy", str(tmp_path / "pm"), "--episodes", "1", cwd=tmp_path)
-    assert res.returncode == 2 and "29 observations" in res.stderr and "has 4" in res.stderr
+    assert res.returncode == 2 and "40 observations" in res.stderr and "has 4" in res.stderr
     res = _cli("evaluate", "--controller", "scripted", "--obstacle", "wall:3", "--episodes", "1", cwd=tmp_path)
     assert res.returncode == 2 and "--obstacle" in res.stderr
 

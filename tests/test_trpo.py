@@ -92,7 +92,7 @@ def test_checkpoint_round_trip_without_pickle(tmp_path) -> None:
     assert isinstance(b, PolicySnapshot)
     with pytest.raises(CheckpointError, match="checkpoint folder"):
         checkpoint.read_meta(tmp_path / "nothing-here")
-    with pytest.raises(CheckpointError, match="29 observations"):
+    with pytest.raises(CheckpointError, match="40 observations"):
         checkpoint.load_actor(tmp_path)  # a point-mass policy does not fit the robots
 
 

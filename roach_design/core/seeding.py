@@ -8,6 +8,7 @@ import numpy as np
 # exploration noise must not be the same numbers (default_rng(s) on both sides made the
 # first action noise and the start offset correlate at 0.75).
 ENV_STREAM, ACTOR_STREAM = 0, 1
+DESIGN_STREAM = 2  # the designs a training iteration is spread over (from the iteration's seed)
 
 
 def stream_rng(seed: int, stream: int) -> np.random.Generator:

@@ -34,7 +34,8 @@ from roach_design.core.design import MAGNET_PROUD_M, Design
 from roach_design.core.errors import OptionError
 from roach_design.core.seeding import ENV_STREAM, stream_rng
 from roach_design.core.task import PAPER_BACK_START_XY_M
-from roach_design.sim.obs import CONNECTIONS, OBS_DIM, OBSTACLE, ROBOT_SLICES
+from roach_design.sim.design_space import design_features
+from roach_design.sim.obs import CONNECTIONS, DESIGN, OBS_DIM, OBSTACLE, ROBOT_SLICES
 
 CONTROL_DT_S = 0.1  # the paper: "we update the action every 0.1 second"
 FRAME_SKIP = round(CONTROL_DT_S / TIMESTEP_S)  # physics steps per action
@@ -208,6 +209,7 @@ class ClimbEnv:
         self.data = mujoco.MjData(self.model)
         self.ix = SceneIndex(self.model)
         self.geometry = obstacle_geometry(design)
+        self._design_obs = design_features(design)
         # a pair counts as engaged while it pulls at least this (10% of its contact pull)
         self._engaged_pull_n = ENGAGED_FRACTION * self.ix.magnet_pull(0.0)
         self._front_geoms = self._robot_geom_ids(FRONT)
@@ -447,6 +449,7 @@ class ClimbEnv:
         o[OBSTACLE] = (OBSTACLE_CODES[g.kind], g.size, g.foot_x if math.isfinite(g.foot_x) else 0.0)
         # the tension observed is the winch's command as the model holds it (0 once released)
         o[CONNECTIONS] = (self._magnets_on[0], self._magnets_on[1], ix.tether_attached(), d.ctrl[ix.tether])
+        o[DESIGN] = self._design_obs
         return o
 
     # --- initial states -------------------------------------------------------------

@@ -2,10 +2,13 @@
 
 Per robot (front, then back): position, velocity, Euler angles and the two crank angles
 (the paper's s = [x, y, z, vx, vy, vz, roll, pitch, yaw, alpha_L, alpha_R]); then the
-obstacle and the connections.
+obstacle and the connections; last the design block (``sim.design_space``): the searched
+mechanism fields, fixed for an episode, so one policy can act on the design it drives.
 """
 
 from __future__ import annotations
+
+from roach_design.sim.design_space import DESIGN_FEATURES
 
 ROBOT_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "crank_left", "crank_right")
 OBSTACLE_FIELDS = ("kind", "size", "foot_x")  # kind 0 flat, 1 step, 2 slope; height m or angle rad
@@ -15,6 +18,7 @@ NAMES: tuple[str, ...] = (
     tuple(f"{robot}.{f}" for robot in ("front", "back") for f in ROBOT_FIELDS)
     + tuple(f"obstacle.{f}" for f in OBSTACLE_FIELDS)
     + tuple(f"connections.{f}" for f in CONNECTION_FIELDS)
+    + tuple(f"design.{f}" for f in DESIGN_FEATURES)
 )
 OBS_DIM = len(NAMES)
 INDEX: dict[str, int] = {name: i for i, name in enumerate(NAMES)}
@@ -28,4 +32,8 @@ def _span(prefix: str) -> slice:
 ROBOT_SLICES = {"front": _span("front"), "back": _span("back")}
 OBSTACLE = _span("obstacle")
 CONNECTIONS = _span("connections")
+DESIGN = _span("design")
+# Checkpoints written before the design block had the first 29 inputs only; they load with
+# zero weights on the design block (policies.checkpoint), the same function as before.
+LEGACY_OBS_DIM = DESIGN.start
 MAGNETS = (INDEX["connections.magnet_left"], INDEX["connections.magnet_right"])

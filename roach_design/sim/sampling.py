@@ -211,6 +211,14 @@ class Sampler:
             self._models[design] = compile_model(design)
         return self._models[design]
 
+    def set_conditions(self, designs: list[Design]) -> None:
+        """Spread the next batches over ``designs`` instead; models of designs no longer used are dropped."""
+        keep = {self.design, *designs}
+        self._models = {d: m for d, m in self._models.items() if d in keep}
+        self.conditions = list(designs) or [self.design]
+        for d in self.conditions:
+            self.model_for(d)
+
     def _call(self, messages: list[tuple]) -> list[Any]:
         """Message ``i`` goes to worker ``i % n``, in rounds; replies in message order."""
         if self._local is not None:

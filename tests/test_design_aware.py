@@ -1,0 +1,119 @@
+"""The design block of the observation and the base policy's design stage (issue 13)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from policies import checkpoint
+from policies.curriculum import load_curriculum
+from policies.networks import RunningNorm
+from policies.train import train_base, training_designs
+from policies.trpo import TRPO, TRPOConfig
+from roach_design.core.design import Design
+from roach_design.core.errors import UserError
+from roach_design.core.materials import GRADES
+from roach_design.sim.design_space import DESIGN_AXES, design_features, draw_design
+from roach_design.sim.env import ACT_DIM, ClimbEnv, EnvConfig
+from roach_design.sim.obs import DESIGN, INDEX, LEGACY_OBS_DIM, OBS_DIM
+from roach_design.sim.sampling import Sampler
+from search.spec import load_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_design_block_spans_the_study_space() -> None:
+    """The ranges the base policy trains over are the shipped study's, field by field."""
+    spec = load_spec(ROOT / "studies" / "magnets-and-tether.toml")
+    axes = {a.field: (a.low, a.high) for a in DESIGN_AXES}
+    for p in spec.space:
+        if p.fixed:
+            continue
+        if p.path == "magnets.grade":
+            assert axes[p.path] == (min(GRADES[g] for g in p.choices), max(GRADES[g] for g in p.choices))
+        elif p.choices is not None:
+            assert axes[p.path] == (min(p.choices), max(p.choices)), p.path
+        else:
+            assert axes[p.path] == (p.low, p.high), p.path
+    assert axes["arena.channel_width_m"] == (min(spec.channel_widths_m), max(spec.channel_widths_m))
+    lo = Design().replace(**{"magnets.diameter_m": 0.004, "tether.max_tension_n": 1.5, "magnets.grade": "N35"})
+    f = design_features(lo)
+    assert f[INDEX["design.magnets.diameter_m"] - DESIGN.start] == pytest.approx(-1.0)
+    assert f[INDEX["design.tether.max_tension_n"] - DESIGN.start] == pytest.approx(1.0)
+    assert f[INDEX["design.magnets.grade"] - DESIGN.start] == pytest.approx(-1.0)
+
+
+def test_the_environment_observes_its_design() -> None:
+    a, b = Design(), Design().replace(**{"tether.front_anchor_x_m": 0.05, "arena.channel_width_m": 0.12})
+    oa, _ = ClimbEnv(a, EnvConfig(), seed=0).reset(seed=0)
+    ob, _ = ClimbEnv(b, EnvConfig(), seed=0).reset(seed=0)
+    assert oa.shape == (OBS_DIM,) and np.array_equal(oa[DESIGN], design_features(a))
+    assert not np.array_equal(oa[DESIGN], ob[DESIGN])
+
+
+def test_the_normaliser_leaves_the_design_block_alone() -> None:
+    norm = RunningNorm(OBS_DIM, fixed=DESIGN)
+    x = np.random.default_rng(0).normal(size=(100, OBS_DIM))
+    x[:, DESIGN] = 0.7  # one design: zero spread, which a running variance would blow up
+    norm.update(x)
+    assert np.all(norm.mean[DESIGN] == 0) and np.all(norm.var[DESIGN] == 1)
+    assert np.allclose(norm(x)[:, DESIGN], 0.7)
+    assert not np.allclose(norm.var[:LEGACY_OBS_DIM], 1)
+
+
+def test_a_checkpoint_from_before_the_design_block_is_the_same_policy(tmp_path) -> None:
+    """Old (29-input) checkpoints load with zero weights on the design block: same actions."""
+    old = TRPO(LEGACY_OBS_DIM, ACT_DIM, TRPOConfig(seed=3))
+    old.norm.update(np.random.default_rng(1).normal(2.0, 3.0, (50, LEGACY_OBS_DIM)))
+    checkpoint.save(old, tmp_path)
+    new, _ = checkpoint.load(tmp_path)
+    assert new.policy.obs_dim == OBS_DIM and new.norm.fixed == DESIGN
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        obs = rng.normal(size=OBS_DIM).astype(np.float32)
+        np.testing.assert_allclose(new.actor(deterministic=True).act(obs),
+                                   old.actor(deterministic=True).act(obs[:LEGACY_OBS_DIM]), atol=1e-6)
+        with torch.no_grad():
+            v_new = new.value(torch.as_tensor(new.norm(obs)))
+            v_old = old.value(torch.as_tensor(old.norm(obs[:LEGACY_OBS_DIM])))
+        assert float(v_new) == pytest.approx(float(v_old), abs=1e-5)
+
+
+def test_a_design_stage_spreads_each_batch_over_fresh_designs(tmp_path) -> None:
+    stage = load_curriculum()[-1]
+    assert stage.design_samples >= 8 and stage.design_obstacles  # the shipped stage
+    base = stage.design(Design())
+    first = training_designs(base, stage, seed=0, iteration=5)
+    assert first == training_designs(base, stage, seed=0, iteration=5)  # resumable: same draw
+    assert first != training_designs(base, stage, seed=0, iteration=6)
+    assert len({d.digest() for d in first}) == len(first)
+    assert {d.arena.step_height_m for d in first} <= {0.04, 0.05, 0.06}
+    # the sampler deals a batch's paths out over the conditions
+    with Sampler(base, EnvConfig(horizon_actions=5), n_workers=0) as sampler:
+        sampler.set_conditions(first[:3])
+        paths = sampler.collect(TRPO(OBS_DIM, ACT_DIM).actor(), 40, seed=0)
+    seen = {tuple(p.obs[0, DESIGN]) for p in paths}
+    assert seen == {tuple(design_features(d)) for d in first[:3]}
+
+
+def test_a_design_stage_trains_and_its_obstacles_are_checked(tmp_path) -> None:
+    cur = tmp_path / "cur.toml"
+    cur.write_text('[[stage]]\nname = "d"\nhorizon_actions = 10\nmax_iterations = 1\nmin_iterations = 1\n'
+                   'design_samples = 3\ndesign_obstacles = ["step:0.04", "step:0.06"]\n')
+    out = train_base(tmp_path / "run", cur, TRPOConfig(batch_actions=60, seed=1), workers=0)
+    assert pd.read_parquet(out / "log.parquet")["stage"].tolist() == ["d"]
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[stage]]\nname = "d"\ndesign_obstacles = ["stair:0.04"]\n')
+    with pytest.raises(UserError, match=r"stage\[0\]\.design_obstacles"):
+        load_curriculum(bad)
+
+
+def test_drawn_designs_are_buildable_and_cover_the_space() -> None:
+    rng = np.random.default_rng(0)
+    feats = np.stack([design_features(draw_design(Design(), rng)) for _ in range(200)])
+    assert feats.min() >= -1.0 - 1e-6 and feats.max() <= 1.0 + 1e-6
+    assert np.all(feats.min(0) < -0.8) and np.all(feats.max(0) > 0.8)
