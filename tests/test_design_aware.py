@@ -112,8 +112,10 @@ def test_a_design_stage_trains_and_its_obstacles_are_checked(tmp_path) -> None:
         load_curriculum(bad)
 
 
-def test_drawn_designs_are_buildable_and_cover_the_space() -> None:
+def test_drawn_designs_are_buildable_and_run_from_the_base_to_the_corners() -> None:
     rng = np.random.default_rng(0)
     feats = np.stack([design_features(draw_design(Design(), rng)) for _ in range(200)])
     assert feats.min() >= -1.0 - 1e-6 and feats.max() <= 1.0 + 1e-6
-    assert np.all(feats.min(0) < -0.8) and np.all(feats.max(0) > 0.8)
+    assert np.all(feats.min(0) < -0.5) and np.all(feats.max(0) > 0.75)  # every axis reaches far out
+    dist = np.abs(feats - design_features(Design())).max(1)
+    assert np.mean(dist < 0.3) > 0.1  # and some draws stay near the base design

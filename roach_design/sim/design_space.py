@@ -58,19 +58,27 @@ def design_features(design: Design) -> np.ndarray:
 
 def draw_design(base: Design, rng: np.random.Generator, obstacles: tuple[str, ...] = (),
                 max_tries: int = 100) -> Design:
-    """A design uniform over the axes (grade from the catalogue), on one of ``obstacles``.
+    """A design on the segment from ``base`` to a point uniform over the axes, at a uniform
+    fraction of the way, on one of ``obstacles``.
 
-    Draws the builder refuses (a magnet that does not fit the face, say) are drawn again,
-    so the result is always buildable.
+    So the draws run from the base design out to the corners, denser near the base: most
+    uniform draws fail for every policy (4 random mechanisms, 15 episodes each: 0, 0, 0 and
+    33% for the shipped policy against its 67% on the default), and a batch of failures
+    teaches nothing about designs a search would keep. The grade is the base's, or with the
+    same fraction as probability one drawn from the catalogue. Draws the builder refuses are
+    drawn again, so the result is always buildable.
     """
+    start = base.to_dict()
     last: Exception | None = None
     for _ in range(max_tries):
+        frac = float(rng.uniform())
         values: dict[str, object] = {}
         for a in DESIGN_AXES:
             if a.field == "magnets.grade":
-                values[a.field] = GRADE_CHOICES[int(rng.integers(len(GRADE_CHOICES)))]
+                pick = GRADE_CHOICES[int(rng.integers(len(GRADE_CHOICES)))]
+                values[a.field] = pick if rng.uniform() < frac else start[a.field]
             else:
-                values[a.field] = float(rng.uniform(a.low, a.high))
+                values[a.field] = float(start[a.field] + frac * (rng.uniform(a.low, a.high) - start[a.field]))
         obstacle = obstacles[int(rng.integers(len(obstacles)))] if obstacles else None
         try:
             return apply_obstacle(base.with_values(values), obstacle)
