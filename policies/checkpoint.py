@@ -33,6 +33,29 @@ def _module_arrays(prefix: str, module: torch.nn.Module) -> dict[str, np.ndarray
     return {f"{prefix}.{k}": v.detach().cpu().numpy() for k, v in module.state_dict().items()}
 
 
+def _to_arrays(algo: TRPO) -> dict[str, np.ndarray]:
+    return {**_module_arrays("policy", algo.policy), **_module_arrays("value", algo.value),
+            **_adam_arrays(algo.value_opt),
+            "norm.mean": algo.norm.mean, "norm.var": algo.norm.var, "norm.count": np.array(algo.norm.count)}
+
+
+def _from_arrays(algo: TRPO, arrays: dict[str, np.ndarray]) -> None:
+    for prefix, module in (("policy", algo.policy), ("value", algo.value)):
+        module.load_state_dict({k[len(prefix) + 1:]: torch.as_tensor(v) for k, v in arrays.items()
+                                if k.startswith(prefix + ".")})
+    adam: dict[int, dict[str, torch.Tensor]] = {}
+    for k, v in arrays.items():
+        if k.startswith("adam."):
+            _, i, name = k.split(".", 2)
+            adam.setdefault(int(i), {})[name] = torch.as_tensor(v)
+    if adam:
+        state = algo.value_opt.state_dict()
+        state["state"] = adam
+        algo.value_opt.load_state_dict(state)
+    algo.norm.load_state_dict({"mean": arrays["norm.mean"], "var": arrays["norm.var"],
+                               "count": arrays["norm.count"]})
+
+
 def _adam_arrays(opt: torch.optim.Optimizer) -> dict[str, np.ndarray]:
     out = {}
     for i, state in opt.state_dict()["state"].items():
@@ -45,11 +68,8 @@ def save(algo: TRPO, directory: str | Path, meta: dict[str, Any] | None = None) 
     """Write atomically: a crash leaves the previous checkpoint, never half of one."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    arrays = {**_module_arrays("policy", algo.policy), **_module_arrays("value", algo.value),
-              **_adam_arrays(algo.value_opt),
-              "norm.mean": algo.norm.mean, "norm.var": algo.norm.var, "norm.count": np.array(algo.norm.count)}
     tmp = d / (WEIGHTS + ".tmp.npz")
-    np.savez(tmp, **arrays)
+    np.savez(tmp, **_to_arrays(algo))
     # what the weights are (format, sizes, iteration, config) always comes from the trainer
     info = {**(meta or {}), "format": FORMAT, "obs_dim": algo.policy.obs_dim, "act_dim": algo.policy.act_dim,
             "iteration": algo.iteration, "trpo": algo.config.to_dict(), "norm_frozen": algo.norm_frozen,
@@ -91,20 +111,26 @@ def _arrays(d: Path, option: str) -> dict[str, np.ndarray]:
                               f"a complete weights archive ({type(exc).__name__}: {exc or 'empty file'})") from None
 
 
-def _widen(arrays: dict[str, np.ndarray], old: int, new: int) -> dict[str, np.ndarray]:
-    """A checkpoint from before the design block, given zero weights on it: the same function.
+def widened(algo: TRPO) -> TRPO:
+    """A policy from before the design block, given zero weights on it: the same function,
+    now able to learn from the design (the base curriculum's design stage starts so).
 
     The first layers of policy and critic (and the critic's Adam moments) gain zero
     columns; the normaliser gains mean 0, variance 1 (the block arrives scaled).
     """
-    out = dict(arrays)
-    for k, v in arrays.items():
+    old, new = algo.policy.obs_dim, OBS_DIM
+    if (old, algo.policy.act_dim) != (LEGACY_OBS_DIM, ACT_DIM):
+        return algo
+    arrays = _to_arrays(algo)
+    for k, v in list(arrays.items()):
         first = k in ("policy.mean_net.0.weight", "value.net.0.weight") or k.startswith("adam.")
         if first and v.ndim == 2 and v.shape[1] == old:
-            out[k] = np.concatenate([v, np.zeros((v.shape[0], new - old), v.dtype)], axis=1)
+            arrays[k] = np.concatenate([v, np.zeros((v.shape[0], new - old), v.dtype)], axis=1)
     for k, fill in (("norm.mean", 0.0), ("norm.var", 1.0)):
-        if k in arrays and arrays[k].shape == (old,):
-            out[k] = np.concatenate([arrays[k], np.full(new - old, fill, arrays[k].dtype)])
+        arrays[k] = np.concatenate([arrays[k], np.full(new - old, fill, arrays[k].dtype)])
+    out = robot_trpo(algo.config)
+    _from_arrays(out, arrays)
+    out.iteration, out.norm_frozen, out.critic_trained = algo.iteration, algo.norm_frozen, algo.critic_trained
     return out
 
 
@@ -113,7 +139,8 @@ def load(directory: str | Path, config: TRPOConfig | None = None, option: str = 
     """Rebuild the trainer (policy, value, Adam state, normaliser) from a checkpoint.
 
     ``dims`` is the (observations, actions) the caller will feed it: the robots' by default,
-    ``None`` for any (tests on small tasks).
+    ``None`` for any (tests on small tasks). A robot checkpoint from before the design block
+    (29 inputs) loads as it is and reads the leading 29 entries of today's observation.
     """
     d = Path(directory)
     meta = read_meta(d, option)
@@ -127,27 +154,11 @@ def load(directory: str | Path, config: TRPOConfig | None = None, option: str = 
         cfg = config or TRPOConfig(**{k: v for k, v in meta["trpo"].items() if k in known})
     except (TypeError, ValueError) as exc:
         raise CheckpointError(option, str(d / META), f"the trainer settings of this version ({exc})") from None
-    obs_dim = OBS_DIM if legacy else meta["obs_dim"]
-    robot = (obs_dim, meta["act_dim"]) == (OBS_DIM, ACT_DIM)
-    algo = robot_trpo(cfg) if robot else TRPO(obs_dim, meta["act_dim"], cfg)
+    robot = (meta["obs_dim"], meta["act_dim"]) == (OBS_DIM, ACT_DIM)
+    algo = robot_trpo(cfg) if robot else TRPO(meta["obs_dim"], meta["act_dim"], cfg)
     arrays = _arrays(d, option)
-    if legacy:
-        arrays = _widen(arrays, LEGACY_OBS_DIM, OBS_DIM)
     try:
-        for prefix, module in (("policy", algo.policy), ("value", algo.value)):
-            module.load_state_dict({k[len(prefix) + 1:]: torch.as_tensor(v) for k, v in arrays.items()
-                                    if k.startswith(prefix + ".")})
-        adam: dict[int, dict[str, torch.Tensor]] = {}
-        for k, v in arrays.items():
-            if k.startswith("adam."):
-                _, i, name = k.split(".", 2)
-                adam.setdefault(int(i), {})[name] = torch.as_tensor(v)
-        if adam:
-            state = algo.value_opt.state_dict()
-            state["state"] = adam
-            algo.value_opt.load_state_dict(state)
-        algo.norm.load_state_dict({"mean": arrays["norm.mean"], "var": arrays["norm.var"],
-                                   "count": arrays["norm.count"]})
+        _from_arrays(algo, arrays)
     except (KeyError, RuntimeError, ValueError) as exc:  # missing arrays, wrong shapes
         raise CheckpointError(option, str(d / WEIGHTS),
                               f"weights that match {META} ({type(exc).__name__}: {str(exc)[:200]})") from None

@@ -34,7 +34,9 @@ class RunningNorm:
     """Running mean and variance of observations (Welford, batched), saved in checkpoints.
 
     ``fixed``: inputs that arrive already scaled (the design block) keep mean 0 and
-    variance 1; fitted to one design's episodes they would have zero spread.
+    variance 1; fitted to one design's episodes they would have zero spread. Inputs are the
+    leading ``dim`` entries of what it is given, so a policy built before the observation
+    grew reads exactly the entries it was trained on, with the same arithmetic.
     """
 
     def __init__(self, dim: int, clip: float = 10.0, fixed: slice | None = None) -> None:
@@ -45,7 +47,7 @@ class RunningNorm:
         self.fixed = fixed
 
     def update(self, x: np.ndarray) -> None:
-        x = np.asarray(x, np.float64).reshape(-1, self.mean.size)
+        x = np.asarray(x, np.float64)[..., :self.mean.size].reshape(-1, self.mean.size)
         b_mean, b_var, n = x.mean(0), x.var(0), len(x)
         delta, total = b_mean - self.mean, self.count + n
         self.mean = self.mean + delta * n / total
@@ -55,7 +57,8 @@ class RunningNorm:
             self.mean[self.fixed], self.var[self.fixed] = 0.0, 1.0
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        z = (np.asarray(x, np.float32) - self.mean.astype(np.float32)) / np.sqrt(self.var + 1e-8).astype(np.float32)
+        x = np.asarray(x, np.float32)[..., :self.mean.size]
+        z = (x - self.mean.astype(np.float32)) / np.sqrt(self.var + 1e-8).astype(np.float32)
         return np.clip(z, -self.clip, self.clip).astype(np.float32)
 
     def state_dict(self) -> dict[str, np.ndarray]:
@@ -129,7 +132,8 @@ class PolicySnapshot:
         self._rng = stream_rng(seed, ACTOR_STREAM)
 
     def mean(self, obs: np.ndarray) -> np.ndarray:
-        h = np.clip((np.asarray(obs, np.float32) - self.obs_mean) / self.obs_std, -self.clip, self.clip)
+        x = np.asarray(obs, np.float32)[..., :self.obs_mean.size]  # the leading inputs it was built for
+        h = np.clip((x - self.obs_mean) / self.obs_std, -self.clip, self.clip)
         for i, (w, b) in enumerate(self.weights):
             h = h @ w.T + b
             if i < len(self.weights) - 1:

@@ -175,6 +175,8 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
             stage_index += 1  # the init checkpoint stands in for the imitation
             continue
         design = stage.design(base)
+        if stage.design_samples:
+            algo = checkpoint.widened(algo)  # a policy from before the design block learns to read it
         with Sampler(design, stage.env_config(), n_workers=workers) as sampler:
             if stage.kind == "imitate":
                 stats = imitate(algo, stage, design, sampler, algo.config.seed)

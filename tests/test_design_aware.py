@@ -66,21 +66,25 @@ def test_the_normaliser_leaves_the_design_block_alone() -> None:
 
 
 def test_a_checkpoint_from_before_the_design_block_is_the_same_policy(tmp_path) -> None:
-    """Old (29-input) checkpoints load with zero weights on the design block: same actions."""
+    """Old (29-input) checkpoints read the leading 29 entries, bit for bit the old arithmetic;
+    widened for a design stage they gain zero weights on the block: the same actions."""
     old = TRPO(LEGACY_OBS_DIM, ACT_DIM, TRPOConfig(seed=3))
     old.norm.update(np.random.default_rng(1).normal(2.0, 3.0, (50, LEGACY_OBS_DIM)))
     checkpoint.save(old, tmp_path)
-    new, _ = checkpoint.load(tmp_path)
-    assert new.policy.obs_dim == OBS_DIM and new.norm.fixed == DESIGN
+    loaded, _ = checkpoint.load(tmp_path)
+    wide = checkpoint.widened(loaded)
+    assert loaded.policy.obs_dim == LEGACY_OBS_DIM and wide.policy.obs_dim == OBS_DIM and wide.norm.fixed == DESIGN
     rng = np.random.default_rng(2)
     for _ in range(5):
         obs = rng.normal(size=OBS_DIM).astype(np.float32)
-        np.testing.assert_allclose(new.actor(deterministic=True).act(obs),
-                                   old.actor(deterministic=True).act(obs[:LEGACY_OBS_DIM]), atol=1e-6)
+        before = old.actor(deterministic=True).act(obs[:LEGACY_OBS_DIM])
+        assert np.array_equal(loaded.actor(deterministic=True).act(obs), before)
+        np.testing.assert_allclose(wide.actor(deterministic=True).act(obs), before, atol=1e-6)
         with torch.no_grad():
-            v_new = new.value(torch.as_tensor(new.norm(obs)))
+            v_new = wide.value(torch.as_tensor(wide.norm(obs)))
             v_old = old.value(torch.as_tensor(old.norm(obs[:LEGACY_OBS_DIM])))
         assert float(v_new) == pytest.approx(float(v_old), abs=1e-5)
+    assert checkpoint.widened(wide) is wide
 
 
 def test_a_design_stage_spreads_each_batch_over_fresh_designs(tmp_path) -> None:
@@ -104,8 +108,13 @@ def test_a_design_stage_trains_and_its_obstacles_are_checked(tmp_path) -> None:
     cur = tmp_path / "cur.toml"
     cur.write_text('[[stage]]\nname = "d"\nhorizon_actions = 10\nmax_iterations = 1\nmin_iterations = 1\n'
                    'design_samples = 3\ndesign_obstacles = ["step:0.04", "step:0.06"]\n')
-    out = train_base(tmp_path / "run", cur, TRPOConfig(batch_actions=60, seed=1), workers=0)
+    old = TRPO(LEGACY_OBS_DIM, ACT_DIM, TRPOConfig(seed=3))
+    checkpoint.save(old, tmp_path / "old")
+    out = train_base(tmp_path / "run", cur, TRPOConfig(batch_actions=60, seed=1), workers=0, init=tmp_path / "old")
     assert pd.read_parquet(out / "log.parquet")["stage"].tolist() == ["d"]
+    algo, meta = checkpoint.load(out)
+    assert meta["obs_dim"] == OBS_DIM  # widened for the design stage, and it learned on the block
+    assert algo.policy.mean_net[0].weight[:, DESIGN].abs().max() > 0
     bad = tmp_path / "bad.toml"
     bad.write_text('[[stage]]\nname = "d"\ndesign_obstacles = ["stair:0.04"]\n')
     with pytest.raises(UserError, match=r"stage\[0\]\.design_obstacles"):
