@@ -128,3 +128,10 @@ def test_drawn_designs_are_buildable_and_run_from_the_base_to_the_corners() -> N
     assert np.all(feats.min(0) < -0.5) and np.all(feats.max(0) > 0.75)  # every axis reaches far out
     dist = np.abs(feats - design_features(Design())).max(1)
     assert np.mean(dist < 0.3) > 0.1  # and some draws stay near the base design
+
+
+def test_the_shipped_base_policy_reads_the_design() -> None:
+    algo, meta = checkpoint.load(ROOT / "policies" / "base")
+    assert meta["obs_dim"] == OBS_DIM and meta["stage"] == load_curriculum()[-1].name
+    assert algo.norm.fixed == DESIGN and np.all(algo.norm.mean[DESIGN] == 0) and np.all(algo.norm.var[DESIGN] == 1)
+    assert algo.policy.mean_net[0].weight[:, DESIGN].abs().max() > 0  # trained on the block, not zero-padded
