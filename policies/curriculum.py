@@ -127,9 +127,9 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
         if stage.kind not in ("trpo", "imitate"):
             raise SpecError(f"stage[{i}].kind", stage.kind, "trpo or imitate")
         stage.design(Design())  # validates obstacle, heights, channel width
-        for k, obstacle in enumerate(stage.imitation_obstacles + stage.design_obstacles):
-            field_name = "imitation_obstacles" if k < len(stage.imitation_obstacles) else "design_obstacles"
-            apply_obstacle(Design(), obstacle, option=f"stage[{i}].{field_name}")
+        for field_name in ("imitation_obstacles", "design_obstacles"):
+            for obstacle in getattr(stage, field_name):
+                apply_obstacle(Design(), obstacle, option=f"stage[{i}].{field_name}")
         stage.env_config()  # validates start and reward
         stages.append(stage)
     if not stages:

@@ -50,13 +50,18 @@ def _reached(path: Path, goal: str) -> bool:
     return goal in path.info.get("states", [path.info["outcome"]])
 
 
+def reached(result: EvalResult) -> list[bool]:
+    """Per episode, in seed order: did it reach the scenario's goal (what paired comparisons pair)."""
+    goal = goal_state(result.scenario)
+    return [_reached(p, goal) for p in result.paths]
+
+
 def paired(a: EvalResult, b: EvalResult) -> dict[str, Any]:
     """Two evaluations on the same seeded episodes: each success rate with its Wilson interval,
     and a - b paired per episode (its 95% interval, McNemar's exact p)."""
     if (a.scenario, a.seed, len(a.paths)) != (b.scenario, b.seed, len(b.paths)):
         raise ValueError("a paired comparison needs the same scenario, seed and episodes on both sides")
-    goal = goal_state(a.scenario)
-    diff = paired_difference(*([_reached(p, goal) for p in r.paths] for r in (a, b)))
+    diff = paired_difference(reached(a), reached(b))
     return {"a_success": a.summary["success_rate"], "a_ci95": a.summary["success_ci95"],
             "b_success": b.summary["success_rate"], "b_ci95": b.summary["success_ci95"],
             "difference": diff["difference"], "paired_ci95": diff["ci95"], "mcnemar_p": diff["mcnemar_p"]}

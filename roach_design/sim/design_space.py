@@ -63,7 +63,7 @@ def draw_design(base: Design, rng: np.random.Generator, obstacles: tuple[str, ..
 
     So the draws run from the base design out to the corners, denser near the base: most
     uniform draws fail for every policy (4 random mechanisms, 15 episodes each: 0, 0, 0 and
-    33% for the shipped policy against its 67% on the default), and a batch of failures
+    33% for policies/base/climb-mix-77 against its 67% on the default), and a batch of failures
     teaches nothing about designs a search would keep. The grade is the base's, or with the
     same fraction as probability one drawn from the catalogue. Draws the builder refuses are
     drawn again, so the result is always buildable.
