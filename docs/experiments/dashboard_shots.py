@@ -32,7 +32,12 @@ def main(name: str) -> None:
         opts.add_argument(flag)
     driver = None
     try:
-        time.sleep(8)  # the server loads the study's trials before it answers
+        deadline = time.time() + 60  # the server loads the study's trials before it listens
+        while time.time() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.3)
         driver = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=opts)
         for page, out in (("", "docs/dashboard.png"), ("/trials", "docs/dashboard-trial.png")):
             driver.get(f"http://127.0.0.1:{port}/dashboard/studies/{study_id}{page}")
