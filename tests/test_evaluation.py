@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -122,3 +123,32 @@ def test_paired_compares_the_same_episodes_and_refuses_others() -> None:
                      workers=0)
     with pytest.raises(ValueError, match="same scenario, seed"):
         paired(a, other)
+
+
+def test_compare_pools_seeds_into_one_paired_test(tmp_path) -> None:
+    """``evaluate compare --seed 0 --seed 1``: each seed's comparison, then one test over all
+    their episodes, whose discordant counts are the seeds' summed (what a reader pools)."""
+    from click.testing import CliRunner
+
+    from roach_design.cli import main
+    from roach_design.sim.env import ACT_DIM, OBS_DIM
+
+    torch.manual_seed(0)
+    untrained = checkpoint.save(TRPO(OBS_DIM, ACT_DIM), tmp_path / "untrained")
+    dirs = [str(Path(__file__).resolve().parents[1] / "policies" / "clone"), str(untrained)]
+    args = ["evaluate", "compare", "--policy", dirs[0], "--against", dirs[1], "--scenario", "I", "--episodes", "2",
+            "--workers", "0", "--json"]
+    res = CliRunner().invoke(main, [*args, "--seed", "0", "--seed", "1"], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    per = out["per_seed"]
+    assert [r["seed"] for r in per] == [0, 1] and out["seed"] == [0, 1] and out["episodes"] == 4
+    for key in ("policy_only", "against_only"):
+        assert out[key] == sum(r[key] for r in per)
+    assert out["policy_only"] > 0  # the clone aligns where an untrained policy does not: the counts are exercised
+    assert out["difference"] == pytest.approx((out["policy_only"] - out["against_only"]) / 4)
+    assert out["policy_success"] == pytest.approx(sum(r["policy_success"] for r in per) / 2)
+    one = CliRunner().invoke(main, [*args, "--seed", "1"], catch_exceptions=False)
+    assert json.loads(one.output)["difference"] == per[1]["difference"]  # a seed's episodes do not depend on the others
+    again = CliRunner().invoke(main, [*args, "--seed", "1", "--seed", "1"])
+    assert again.exit_code == 2 and "each seed once" in again.output

@@ -104,30 +104,49 @@ def evaluate_table_cmd(policy_dir, controller, design_path, episodes, seed, work
 @click.option("--against", "against_dir", required=True, type=click.Path(), help="the policy it is compared with")
 @click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML (default: the paper's)")
 @click.option("--scenario", default="full", show_default=True, type=click.Choice(["full", "I", "II", "III"]))
-@click.option("--episodes", default=200, show_default=True, type=EPISODES)
-@click.option("--seed", default=DEFAULT_SEED, show_default=True, type=SEED)
+@click.option("--episodes", default=200, show_default=True, type=EPISODES, help="episodes per seed")
+@click.option("--seed", "seeds", default=(DEFAULT_SEED,), show_default=True, type=SEED, multiple=True,
+              help="repeat to pool seeds: --seed 0 --seed 1 --seed 2 (each seed's episodes are distinct)")
 @click.option("--workers", default=2, show_default=True, type=WORKERS)
 @click.option("--json", "as_json", is_flag=True)
-def evaluate_compare_cmd(policy_dir, against_dir, design_path, scenario, episodes, seed, workers, as_json) -> None:
-    """Two policies on the same seeded episodes: each success rate, and the paired difference."""
+def evaluate_compare_cmd(policy_dir, against_dir, design_path, scenario, episodes, seeds, workers, as_json) -> None:
+    """Two policies on the same seeded episodes: each success rate, and the paired difference.
+
+    With several seeds, each seed's comparison is printed and then the pooled one: one
+    paired test over all their episodes (its discordant counts are what it pools).
+    """
+    if len(set(seeds)) != len(seeds):
+        raise click.BadParameter(f"{list(seeds)}: each seed once (a repeated seed repeats its episodes)",
+                                 param_hint="'--seed'")
     design = load_design(design_path)
     a_actor, b_actor = load_actor(policy_dir, None), load_actor(against_dir, None)
-    a = evaluate(a_actor, design, scenario, episodes, seed, workers=workers)
-    b = evaluate(b_actor, design, scenario, episodes, seed, workers=workers)
-    c = paired(a, b)
-    out = {"scenario": scenario, "episodes": episodes, "seed": seed, "policy": policy_dir, "against": against_dir,
-           "policy_success": c["a_success"], "policy_ci95": c["a_ci95"],
-           "against_success": c["b_success"], "against_ci95": c["b_ci95"],
-           "difference": c["difference"], "paired_ci95": c["paired_ci95"], "mcnemar_p": c["mcnemar_p"]}
+    runs = [(evaluate(a_actor, design, scenario, episodes, s, workers=workers),
+             evaluate(b_actor, design, scenario, episodes, s, workers=workers)) for s in seeds]
+
+    def row(c: dict, seed: int | list[int]) -> dict:
+        return {"scenario": scenario, "episodes": c["episodes"], "seed": seed, "policy": policy_dir,
+                "against": against_dir, "policy_success": c["a_success"], "policy_ci95": c["a_ci95"],
+                "against_success": c["b_success"], "against_ci95": c["b_ci95"], "difference": c["difference"],
+                "paired_ci95": c["paired_ci95"], "mcnemar_p": c["mcnemar_p"],
+                "policy_only": c["a_only"], "against_only": c["b_only"]}
+
+    rows = [row(paired(a, b), s) for s, (a, b) in zip(seeds, runs, strict=True)]
+    if len(seeds) > 1:
+        rows.append(row(paired([a for a, _ in runs], [b for _, b in runs]), list(seeds)))
     if as_json:
-        click.echo(json.dumps(out))
+        click.echo(json.dumps(rows[0] if len(rows) == 1 else {**rows[-1], "per_seed": rows[:-1]}))
         return
-    for name, key in ((policy_dir, "policy"), (against_dir, "against")):
-        lo, hi = out[f"{key}_ci95"]
-        click.echo(f"{name}: {out[f'{key}_success']:.1%} (95% CI {lo:.1%} to {hi:.1%})")
-    lo, hi = c["paired_ci95"]
-    click.echo(f"difference {c['difference']:+.1%} (paired 95% CI {lo:+.1%} to {hi:+.1%}, McNemar p = "
-               f"{c['mcnemar_p']:.2g}) over {episodes} episodes, seed {seed}")
+    for out in rows:
+        where = f"seed {out['seed']}" if isinstance(out["seed"], int) else \
+            "pooled over seeds " + ", ".join(map(str, out["seed"]))
+        click.echo(f"{where}, {out['episodes']} episodes:")
+        for name, key in ((policy_dir, "policy"), (against_dir, "against")):
+            lo, hi = out[f"{key}_ci95"]
+            click.echo(f"  {name}: {out[f'{key}_success']:.1%} (95% CI {lo:.1%} to {hi:.1%})")
+        lo, hi = out["paired_ci95"]
+        click.echo(f"  difference {out['difference']:+.1%} (paired 95% CI {lo:+.1%} to {hi:+.1%}, McNemar p = "
+                   f"{out['mcnemar_p']:.2g}; discordant: {out['policy_only']} episodes succeeded only for "
+                   f"{policy_dir}, {out['against_only']} only for {against_dir})")
 
 
 @evaluate_cmd.command("map")

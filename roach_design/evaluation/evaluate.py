@@ -56,15 +56,27 @@ def reached(result: EvalResult) -> list[bool]:
     return [_reached(p, goal) for p in result.paths]
 
 
-def paired(a: EvalResult, b: EvalResult) -> dict[str, Any]:
+def paired(a: EvalResult | list[EvalResult], b: EvalResult | list[EvalResult]) -> dict[str, Any]:
     """Two evaluations on the same seeded episodes: each success rate with its Wilson interval,
-    and a - b paired per episode (its 95% interval, McNemar's exact p)."""
-    if (a.scenario, a.seed, len(a.paths)) != (b.scenario, b.seed, len(b.paths)):
-        raise ValueError("a paired comparison needs the same scenario, seed and episodes on both sides")
-    diff = paired_difference(reached(a), reached(b))
-    return {"a_success": a.summary["success_rate"], "a_ci95": a.summary["success_ci95"],
-            "b_success": b.summary["success_rate"], "b_ci95": b.summary["success_ci95"],
-            "difference": diff["difference"], "paired_ci95": diff["ci95"], "mcnemar_p": diff["mcnemar_p"]}
+    and a - b paired per episode (its 95% interval, McNemar's exact p, the discordant counts).
+
+    Lists pool runs on several seeds (``a[k]`` beside ``b[k]``): their episodes are distinct
+    (``path_seed(seed, i)``), so a pooled comparison is one paired test over all of them.
+    """
+    a_runs, b_runs = (a if isinstance(a, list) else [a]), (b if isinstance(b, list) else [b])
+    if not a_runs or len(a_runs) != len(b_runs):
+        raise ValueError("a paired comparison needs the same number of runs on both sides")
+    for x, y in zip(a_runs, b_runs, strict=True):
+        if (x.scenario, x.seed, len(x.paths)) != (y.scenario, y.seed, len(y.paths)):
+            raise ValueError("a paired comparison needs the same scenario, seed and episodes on both sides")
+    ra = [r for x in a_runs for r in reached(x)]
+    rb = [r for y in b_runs for r in reached(y)]
+    diff = paired_difference(ra, rb)
+    n = len(ra)
+    return {"a_success": sum(ra) / n, "a_ci95": list(wilson_interval(sum(ra), n)),
+            "b_success": sum(rb) / n, "b_ci95": list(wilson_interval(sum(rb), n)),
+            "difference": diff["difference"], "paired_ci95": diff["ci95"], "mcnemar_p": diff["mcnemar_p"],
+            "a_only": diff["a_only"], "b_only": diff["b_only"], "episodes": n}
 
 
 def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
