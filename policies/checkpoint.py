@@ -17,6 +17,7 @@ import torch
 from policies.networks import PolicySnapshot
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.errors import CheckpointError
+from roach_design.core.machine import machine
 from roach_design.sim.env import ACT_DIM
 from roach_design.sim.obs import DESIGN, LEGACY_OBS_DIM, OBS_DIM
 
@@ -64,6 +65,14 @@ def _adam_arrays(opt: torch.optim.Optimizer) -> dict[str, np.ndarray]:
     return out
 
 
+def trained_on() -> dict[str, Any]:
+    """Where the weights were made: torch's float kernels (MKL) and its thread count change
+    an update's rounding, so a run is bit-exact again only on the same machine class with the
+    same threads (README "Reproducing a number")."""
+    return {**machine(), "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability()}
+
+
 def save(algo: TRPO, directory: str | Path, meta: dict[str, Any] | None = None) -> Path:
     """Write atomically: a crash leaves the previous checkpoint, never half of one."""
     d = Path(directory)
@@ -73,7 +82,7 @@ def save(algo: TRPO, directory: str | Path, meta: dict[str, Any] | None = None) 
     # what the weights are (format, sizes, iteration, config) always comes from the trainer
     info = {**(meta or {}), "format": FORMAT, "obs_dim": algo.policy.obs_dim, "act_dim": algo.policy.act_dim,
             "iteration": algo.iteration, "trpo": algo.config.to_dict(), "norm_frozen": algo.norm_frozen,
-            "critic_trained": algo.critic_trained}
+            "critic_trained": algo.critic_trained, "machine": trained_on()}
     tmp_meta = d / (META + ".tmp")
     tmp_meta.write_text(json.dumps(info, indent=2) + "\n")
     os.replace(tmp, d / WEIGHTS)

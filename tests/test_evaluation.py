@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -152,3 +154,17 @@ def test_compare_pools_seeds_into_one_paired_test(tmp_path) -> None:
     assert json.loads(one.output)["difference"] == per[1]["difference"]  # a seed's episodes do not depend on the others
     again = CliRunner().invoke(main, [*args, "--seed", "1", "--seed", "1"])
     assert again.exit_code == 2 and "each seed once" in again.output
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64", reason="OpenBLAS's x86 kernel names")
+def test_the_machine_is_written_beside_the_numbers(tmp_path) -> None:
+    """OpenBLAS picks its kernels by CPU at run time and they round differently (README
+    "Reproducing a number"), so a result records which ones ran, read from OpenBLAS itself."""
+    res = evaluate(ScriptedClimber(), Design(), "I", episodes=1, seed=0, horizon_s=1.0, workers=0)
+    write_result(res, tmp_path)
+    m = json.loads((tmp_path / "summary.json").read_text())["machine"]
+    assert m["cpu"] and m["openblas_core"] and m["mujoco"]
+    code = "from roach_design.core.machine import machine; print(machine()['openblas_core'])"
+    forced = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                            env={**os.environ, "OPENBLAS_CORETYPE": "Sandybridge"})
+    assert forced.stdout.strip() == "Sandybridge"

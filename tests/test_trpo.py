@@ -85,6 +85,7 @@ def test_checkpoint_round_trip_without_pickle(tmp_path) -> None:
         assert "policy.log_std" in z.files and "norm.mean" in z.files
     meta = json.loads((tmp_path / checkpoint.META).read_text())
     assert meta["iteration"] == 1 and meta["trpo"]["batch_actions"] == 1600 and meta["note"] == "x"
+    assert meta["machine"]["torch_threads"] == torch.get_num_threads() and meta["machine"]["cpu"]  # where it was made
     again, _ = checkpoint.load(tmp_path, dims=None)
     obs = np.ones(PointMass.obs_dim, np.float32)
     a, b = algo.actor(deterministic=True), again.actor(deterministic=True)

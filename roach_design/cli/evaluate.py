@@ -18,6 +18,7 @@ from roach_design.cli.common import (
     load_design,
     out_dir_option,
 )
+from roach_design.core.machine import machine
 from roach_design.core.task import PAPER_BACK_START_XY_M, apply_obstacle
 from roach_design.evaluation.evaluate import (
     DEFAULT_EPISODES,
@@ -134,7 +135,8 @@ def evaluate_compare_cmd(policy_dir, against_dir, design_path, scenario, episode
     if len(seeds) > 1:
         rows.append(row(paired([a for a, _ in runs], [b for _, b in runs]), list(seeds)))
     if as_json:
-        click.echo(json.dumps(rows[0] if len(rows) == 1 else {**rows[-1], "per_seed": rows[:-1]}))
+        out = rows[0] if len(rows) == 1 else {**rows[-1], "per_seed": rows[:-1]}
+        click.echo(json.dumps({**out, "machine": machine()}))
         return
     for out in rows:
         where = f"seed {out['seed']}" if isinstance(out["seed"], int) else \

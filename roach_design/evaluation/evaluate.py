@@ -18,6 +18,7 @@ import pyarrow.parquet as pq
 
 from roach_design.core.design import Design
 from roach_design.core.errors import OptionError
+from roach_design.core.machine import machine
 from roach_design.core.seeding import path_seed
 from roach_design.core.task import apply_obstacle, obstacle_name
 from roach_design.evaluation import plots
@@ -185,7 +186,7 @@ def write_result(result: EvalResult, out_dir: str | FsPath) -> dict[str, FsPath]
     tmp = episodes_path.with_suffix(".parquet.tmp")
     pq.write_table(episodes_table(result), tmp)
     tmp.replace(episodes_path)  # atomic: never a half-written file
-    summary_path.write_text(json.dumps(result.summary, indent=2) + "\n")
+    summary_path.write_text(json.dumps({**result.summary, "machine": machine()}, indent=2) + "\n")
     diagram = plots.transition_diagram(result.summary, out / "transitions.png")
     times = [p.time_to_success_s for p in result.paths if p.time_to_success_s is not None]
     hist = plots.time_to_success_histogram(times, out / "time_to_success.png")
