@@ -28,6 +28,7 @@ class Stage:
     walls: bool = True
     channel_width_m: float = 0.20
     start: str = "train"
+    mix_weights: tuple[float, ...] = ()  # start "mix": weights of train, I, II, III (empty: equal)
     connections: bool = True
     horizon_actions: int = 100
     max_iterations: int = 50
@@ -57,7 +58,8 @@ class Stage:
 
     def env_config(self) -> EnvConfig:
         weights = RewardWeights(height=self.height_weight, yaw=self.yaw_weight)
-        return EnvConfig(start=self.start, reward=self.reward, connections=self.connections,
+        return EnvConfig(start=self.start, mix_weights=self.mix_weights, reward=self.reward,
+                         connections=self.connections,
                          horizon_actions=self.horizon_actions, weights=weights,
                          terminate_on_success=self.kind == "imitate" or self.success_pays_horizon,
                          success_pays_horizon=self.success_pays_horizon)
@@ -92,6 +94,10 @@ def _checked(where: str, raw: dict) -> dict:
             out[key] = checks.integer(w, v, *map(int, _STAGE_RANGES[key]))
         elif isinstance(default, float):
             out[key] = checks.number(w, v, *_STAGE_RANGES[key])
+        elif key == "mix_weights":
+            if not isinstance(v, list) or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v):
+                raise SpecError(w, v, "a list of numbers, one weight for each start (train, I, II, III)")
+            out[key] = tuple(float(x) for x in v)
         elif isinstance(default, tuple):
             if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
                 raise SpecError(w, v, "a list of obstacle strings, e.g. [\"step:0.05\", \"slope:20\"]")

@@ -93,6 +93,24 @@ def test_workers_give_the_same_episodes_as_one_process() -> None:
         assert a.seed == b.seed and np.array_equal(a.obs, b.obs) and np.array_equal(a.rewards, b.rewards)
 
 
+def test_mixed_starts_are_drawn_by_their_weights() -> None:
+    """Training can draw the pitched-up starts, where climbs fail, more often than the walk to them."""
+    def starts(weights: tuple[float, ...]) -> list[str]:
+        env = ClimbEnv(Design(), EnvConfig(start="mix", mix_weights=weights, horizon_actions=1))
+        out = []
+        for s in range(24):
+            env.reset(seed=s)
+            out.append(env.start_kind)
+        return out
+
+    assert set(starts(())) == {"train", "I", "II", "III"}  # empty: all four, equally often
+    edge = starts((0.0, 0.0, 1.0, 3.0))
+    assert set(edge) == {"II", "III"} and edge.count("III") > edge.count("II")
+    assert starts((0.0, 0.0, 1.0, 3.0)) == edge  # the same seeds draw the same starts
+    with pytest.raises(OptionError, match="mix_weights"):
+        EnvConfig(start="mix", mix_weights=(1.0, 1.0, 1.0))
+
+
 def test_flat_stage_forces_the_connections_off() -> None:
     env = ClimbEnv(Design(), EnvConfig(start="II", connections=False, horizon_actions=20))
     obs, info = run(env, Constant([0.5, 0.5, 0.5, 0.5, 1, 1, 1]))

@@ -168,3 +168,10 @@ def test_the_machine_is_written_beside_the_numbers(tmp_path) -> None:
     forced = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                             env={**os.environ, "OPENBLAS_CORETYPE": "Sandybridge"})
     assert forced.stdout.strip() == "Sandybridge"
+    from click.testing import CliRunner
+
+    from roach_design.cli import main
+
+    bench = CliRunner().invoke(main, ["bench", "sim", "--actions", "50", "--workers", "0", "--json"],
+                               catch_exceptions=False)
+    assert json.loads(bench.output)["machine"] == m  # a bench's numbers name their machine too

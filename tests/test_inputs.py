@@ -89,6 +89,10 @@ CURRICULA = {
     "string-not-list": b'[[stage]]\nname = "a"\nimitation_obstacles = "step:0.05"\n',
     "stage-not-table": b"stage = 5\n",
     "nan-weight": b'[[stage]]\nname = "a"\nheight_weight = nan\n',
+    "mix-weights-short": b'[[stage]]\nname = "a"\nstart = "mix"\nmix_weights = [1, 2]\n',
+    "mix-weights-negative": b'[[stage]]\nname = "a"\nstart = "mix"\nmix_weights = [1, 1, -1, 1]\n',
+    "mix-weights-zero": b'[[stage]]\nname = "a"\nstart = "mix"\nmix_weights = [0, 0, 0, 0]\n',
+    "mix-weights-text": b'[[stage]]\nname = "a"\nstart = "mix"\nmix_weights = ["II"]\n',
 }
 
 

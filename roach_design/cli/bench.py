@@ -26,7 +26,13 @@ from roach_design.bench import (
     load_panel,
 )
 from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS
+from roach_design.core.machine import machine
 from search.spec import load_spec
+
+
+def _json(res: dict, indent: int | None = None) -> str:
+    """A bench result with the machine it ran on: its numbers hold for that machine class."""
+    return json.dumps({**res, "machine": machine()}, indent=indent)
 
 
 @click.group()
@@ -44,7 +50,7 @@ def bench_sim_cmd(actions: int, workers: int, seed: int, as_json: bool) -> None:
     """Raw mj_step vs environment sampling throughput with a policy in the loop."""
     res = bench_sim(actions, workers, seed)
     if as_json:
-        click.echo(json.dumps(res))
+        click.echo(_json(res))
         return
     click.echo(f"raw mj_step      {res['raw_steps_per_s']:>10,.0f} physics steps/s ({workers} workers)")
     click.echo(f"env + policy     {res['env_steps_per_s']:>10,.0f} physics steps/s")
@@ -72,7 +78,7 @@ def bench_trpo_cmd(workers: int, seed: int, gym_id: str | None, steps: int, seed
             raise click.UsageError(need) from None
         res = bench_trpo_gym(gym_id, steps, seeds)
         if as_json:
-            click.echo(json.dumps(res))
+            click.echo(_json(res))
             return
         for r in res["seeds"]:
             click.echo(f"seed {r['seed']}: ours {r['ours_return']:8.1f} in {r['ours_s']:5.0f} s   "
@@ -84,7 +90,7 @@ def bench_trpo_cmd(workers: int, seed: int, gym_id: str | None, steps: int, seed
         return
     res = bench_trpo(workers, seed)
     if as_json:
-        click.echo(json.dumps(res))
+        click.echo(_json(res))
         return
     click.echo(f"sampling {res['sample_s']:.2f} s, update {res['update_s']:.3f} s "
                f"({res['update_fraction']:.1%} of the iteration; target < 10%)")
@@ -97,7 +103,7 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
     """One trial at the spec's budget: build, fine-tune and evaluation time, trials per hour."""
     res = bench_trial(spec_path)
     if as_json:
-        click.echo(json.dumps(res))
+        click.echo(_json(res))
         return
     click.echo(f"build {res['build_s']:.1f} s, fine-tune {res['finetune_s']:.1f} s, evaluation {res['eval_s']:.1f} s:"
                f" {res['total_s']:.1f} s a trial, {res['trials_per_hour']:.0f} trials/hour (target <= 90 s)")
@@ -119,7 +125,7 @@ def bench_finetune_cmd(panel, policy_dir, episodes, seed, workers, as_json) -> N
     check(policy_dir)
     res = bench_finetune(panel, policy_dir, episodes, seed, workers)
     if as_json:
-        click.echo(json.dumps(res))
+        click.echo(_json(res))
         return
     click.echo(f"{'design':<22} {'zero-shot':>9} {'tuned':>7} {'diff':>7}  {'paired 95% CI':<17} {'p':>7} {'s':>5}")
     for r in res["designs"]:
@@ -138,7 +144,7 @@ def bench_scale_cmd(spec_path: str, trials: int, as_json: bool) -> None:
     """Trials per hour with 1 and 2 workers on this machine, and their ratio."""
     res = bench_scale(spec_path, trials)
     if as_json:
-        click.echo(json.dumps(res))
+        click.echo(_json(res))
         return
     click.echo(f"1 worker  {res['trials_per_hour_1']:7.0f} trials/hour")
     click.echo(f"2 workers {res['trials_per_hour_2']:7.0f} trials/hour  (ratio {res['ratio']:.2f})")
@@ -151,7 +157,7 @@ def bench_scale_cmd(spec_path: str, trials: int, as_json: bool) -> None:
 def bench_pruning_cmd(spec_path: str, trials: int, top: int) -> None:
     """Would pruning have thrown away a top design? Every pruned design re-run to the end."""
     load_spec(spec_path)
-    click.echo(json.dumps(bench_pruning(spec_path, trials, top), indent=1))
+    click.echo(_json(bench_pruning(spec_path, trials, top), indent=1))
 
 
 @bench.command("contacts")
@@ -159,7 +165,7 @@ def bench_pruning_cmd(spec_path: str, trials: int, top: int) -> None:
 @click.option("--seed", default=0, show_default=True, type=SEED)
 def bench_contacts_cmd(episodes: int, seed: int) -> None:
     """Leg penetration into floor and step, shell-shell overlap (p50, p99, max) in scripted climbs."""
-    click.echo(json.dumps(bench_contacts(episodes, seed), indent=1))
+    click.echo(_json(bench_contacts(episodes, seed), indent=1))
 
 
 @bench.command("premise")
@@ -167,7 +173,7 @@ def bench_contacts_cmd(episodes: int, seed: int) -> None:
 @click.option("--seed", default=0, show_default=True, type=SEED)
 def bench_premise_cmd(episodes: int, seed: int) -> None:
     """A lone robot and the unconnected pair on the 5 cm step: both should (almost) never climb."""
-    click.echo(json.dumps(bench_premise(episodes, seed), indent=1))
+    click.echo(_json(bench_premise(episodes, seed), indent=1))
 
 
 def _scripted_search(name: str, run, doc: str) -> None:
@@ -181,7 +187,7 @@ def _scripted_search(name: str, run, doc: str) -> None:
     @click.option("--confirm-episodes", default=default["confirm_episodes"], show_default=True, type=EPISODES)
     @click.option("--seed", default=default["seed"], show_default=True, type=SEED)
     def cmd(trials: int, episodes: int, confirm_episodes: int, seed: int) -> None:
-        click.echo(json.dumps(run(trials, episodes, confirm_episodes, seed), indent=1))
+        click.echo(_json(run(trials, episodes, confirm_episodes, seed), indent=1))
 
 
 _scripted_search("mechanism", bench_mechanism,

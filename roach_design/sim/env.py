@@ -99,6 +99,9 @@ class EnvConfig:
     """Everything about an episode that is not the mechanism: start, reward, horizon."""
 
     start: str = "train"
+    # start "mix": how often each of STARTS is drawn (empty: equally often). Training can
+    # weight the starts where the climb fails (pitched up at the edge) above the walk to it.
+    mix_weights: tuple[float, ...] = ()
     reward: str = "r4"  # the paper's R_k: r1 .. r4, each including those before
     weights: RewardWeights = field(default_factory=RewardWeights)
     connections: bool = True  # False: the flat stage, last three actions forced to zero
@@ -141,6 +144,10 @@ class EnvConfig:
             raise OptionError("iii_overhang_m", list(self.iii_overhang_m), "[low, high], 0 <= low <= high <= 0.05 m")
         if self.start not in (*STARTS, MIX):
             raise OptionError("start", self.start, f"one of {', '.join((*STARTS, MIX))}")
+        w = self.mix_weights
+        if w and not (len(w) == len(STARTS) and all(math.isfinite(x) and x >= 0 for x in w) and sum(w) > 0):
+            raise OptionError("mix_weights", list(w), f"{len(STARTS)} weights >= 0 for the starts "
+                              f"{', '.join(STARTS)}, not all 0 (empty: equally often)")
         if self.reward not in REWARD_TERMS:
             raise OptionError("reward", self.reward, f"one of {', '.join(REWARD_TERMS)}")
         if self.horizon_actions < 1:
@@ -239,7 +246,9 @@ class ClimbEnv:
         self._randomize()
         start = self.config.start
         if start == MIX:
-            start = STARTS[int(self._rng.integers(len(STARTS)))]
+            w = self.config.mix_weights
+            k = self._rng.choice(len(STARTS), p=np.asarray(w) / sum(w)) if w else self._rng.integers(len(STARTS))
+            start = STARTS[int(k)]
         self.start_kind = start
         self._start_state(start)
         mujoco.mj_forward(m, d)
