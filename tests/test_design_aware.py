@@ -88,8 +88,8 @@ def test_a_checkpoint_from_before_the_design_block_is_the_same_policy(tmp_path) 
 
 
 def test_a_design_stage_spreads_each_batch_over_fresh_designs(tmp_path) -> None:
-    stage = load_curriculum()[-1]
-    assert stage.design_samples >= 8 and stage.design_obstacles  # the shipped stage
+    stage = next(s for s in load_curriculum() if s.name == "climb-designs")
+    assert stage.design_samples >= 8 and stage.design_obstacles  # the shipped curriculum's design stage
     base = stage.design(Design())
     first = training_designs(base, stage, seed=0, iteration=5)
     assert first == training_designs(base, stage, seed=0, iteration=5)  # resumable: same draw
