@@ -94,10 +94,10 @@ def _checked(where: str, raw: dict) -> dict:
             out[key] = checks.integer(w, v, *map(int, _STAGE_RANGES[key]))
         elif isinstance(default, float):
             out[key] = checks.number(w, v, *_STAGE_RANGES[key])
-        elif key == "mix_weights":
+        elif isinstance(default, tuple) and key == "mix_weights":  # the one list of numbers
             if not isinstance(v, list) or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v):
                 raise SpecError(w, v, "a list of numbers, one weight for each start (train, I, II, III)")
-            out[key] = tuple(float(x) for x in v)
+            out[key] = tuple(float(x) for x in v)  # their count and signs: EnvConfig's check
         elif isinstance(default, tuple):
             if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
                 raise SpecError(w, v, "a list of obstacle strings, e.g. [\"step:0.05\", \"slope:20\"]")

@@ -17,6 +17,7 @@ from policies import checkpoint
 from policies.curriculum import Stage, check_stage_name, load_curriculum
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.design import Design
+from roach_design.core.errors import OptionError
 from roach_design.core.seeding import ACTOR_STREAM, DESIGN_STREAM, path_seed, stream_rng
 from roach_design.core.task import apply_obstacle
 from roach_design.sim.design_space import draw_design
@@ -128,7 +129,7 @@ class NoisyTeacher:
 def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config: TRPOConfig | None = None,
                workers: int = 2, base_design: Design | None = None,
                progress: Callable[[dict[str, Any]], None] | None = None, init: str | Path | None = None,
-               stop_after: str | None = None) -> Path:
+               stop_after: str | None = None, start_at: str | None = None) -> Path:
     """Train the curriculum into ``out_dir``, resuming from its checkpoint if one is there.
 
     A finished run (``curriculum_complete`` in the checkpoint, e.g. after model selection
@@ -137,9 +138,18 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
     normaliser stays frozen, its critic is fitted on its own first batch, and its
     exploration noise starts at ``config.init_log_std``. ``stop_after``: a stage's name; the
     run ends once that stage is done (e.g. the behaviour clone alone), and resumes from there.
+    ``start_at``: with ``init``, the stage to begin with, so one stage of the curriculum can be
+    run on from a checkpoint of the stages before it without copying the stage into a file.
     """
     stages = load_curriculum(curriculum)
     check_stage_name(stages, stop_after)  # refused before the output folder is made
+    check_stage_name(stages, start_at, "--start-at")
+    names = [s.name for s in stages]
+    if start_at is not None and init is None:
+        raise OptionError("--start-at", start_at, "a stage to start at together with --init, the checkpoint "
+                          "of the stages before it")
+    if start_at is not None and stop_after is not None and names.index(stop_after) < names.index(start_at):
+        raise OptionError("--stop-after", stop_after, f"a stage at or after --start-at {start_at}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     base = base_design or Design()
@@ -159,7 +169,7 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
         algo.norm_frozen, algo.critic_trained = True, False
         with torch.no_grad():
             algo.policy.log_std.fill_(cfg.init_log_std)
-        stage_index, stage_iter, done, elapsed = 0, 0, False, 0.0
+        stage_index, stage_iter, done, elapsed = names.index(start_at) if start_at else 0, 0, False, 0.0
     else:
         algo = checkpoint.robot_trpo(config)
         stage_index, stage_iter, done, elapsed = 0, 0, False, 0.0

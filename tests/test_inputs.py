@@ -212,6 +212,8 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
     _refused(["train", "base", "--out", str(a_file)])
     _refused(["train", "base", "--batch", "0", "--out", str(tmp_path / "b")])
     _refused(["train", "base", "--stop-after", "no-such-stage", "--out", str(tmp_path / "b")])
+    _refused(["train", "base", "--start-at", "no-such-stage", "--init", str(base), "--out", str(tmp_path / "b")])
+    _refused(["train", "base", "--start-at", "climb-edge", "--out", str(tmp_path / "b")])  # needs --init
     # study commands: bad counts, ports, a study that does not exist
     spec = tmp_path / "spec.toml"
     spec.write_text(SPEC_OK.format(base=base))

@@ -189,6 +189,31 @@ def test_a_run_stopped_after_a_stage_resumes_from_it(tmp_path) -> None:
         assert torch.equal(pa_, pb)
 
 
+def test_one_stage_runs_on_from_a_checkpoint_as_its_own_curriculum_would(tmp_path) -> None:
+    """``start_at``: a stage of the curriculum run from a checkpoint of the stages before it gives
+    the same weights as a file holding that stage alone, so the stage is written once."""
+    cur = tmp_path / "cur.toml"
+    cur.write_text(TINY)
+    cfg = TRPOConfig(batch_actions=200, seed=1)
+    flat = train_base(tmp_path / "flat", cur, cfg, workers=0, stop_after="flat")
+    import pandas as pd
+
+    on = train_base(tmp_path / "on", cur, cfg, workers=0, init=flat, start_at="step")
+    assert pd.read_parquet(on / "log.parquet")["stage"].tolist() == ["step"] * 2
+    alone = tmp_path / "step-alone.toml"
+    alone.write_text("[[stage]]" + TINY.split("[[stage]]")[2])
+    copy = train_base(tmp_path / "copy", alone, cfg, workers=0, init=flat)
+    a, _ = checkpoint.load(on)
+    b, _ = checkpoint.load(copy)
+    for pa_, pb in zip(a.policy.parameters(), b.policy.parameters(), strict=True):
+        assert torch.equal(pa_, pb)
+    with pytest.raises(OptionError, match="--start-at"):  # the stages before it come from --init
+        train_base(tmp_path / "no-init", cur, cfg, workers=0, start_at="step")
+    with pytest.raises(OptionError, match="--stop-after"):
+        train_base(tmp_path / "backwards", cur, cfg, workers=0, init=flat, start_at="step", stop_after="flat")
+    assert not (tmp_path / "no-init").exists() and not (tmp_path / "backwards").exists()
+
+
 def test_an_unknown_stop_after_stage_is_refused_before_any_work(tmp_path) -> None:
     cur = tmp_path / "cur.toml"
     cur.write_text(TINY)

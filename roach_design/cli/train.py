@@ -49,8 +49,10 @@ def train() -> None:
               help="start from this checkpoint (e.g. a behaviour clone) instead of the imitation stages")
 @click.option("--stop-after", default=None, metavar="STAGE",
               help="end once this stage is done (no model selection), e.g. imitate-scripted for the clone alone")
+@click.option("--start-at", default=None, metavar="STAGE",
+              help="with --init: begin at this stage, e.g. climb-edge from a checkpoint of the stages before it")
 def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, max_kl, select, init_dir,
-                   stop_after) -> None:
+                   stop_after, start_at) -> None:
     """Run (or resume) the curriculum; per-iteration log in OUT/log.parquet."""
     console = Console(stderr=True)
     stages = load_curriculum(curriculum)  # a bad file is refused before any work
@@ -72,7 +74,8 @@ def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_s
                       f"{row['sample_s'] + row['update_s']:4.1f} s/it  left <= {row['time_left_s'] / 60:5.1f} min")
 
     cfg = TRPOConfig(seed=seed, batch_actions=batch_actions, init_log_std=init_log_std, max_kl=max_kl)
-    train_base(out_dir, curriculum, cfg, workers=workers, progress=show, init=init_dir, stop_after=stop_after)
+    train_base(out_dir, curriculum, cfg, workers=workers, progress=show, init=init_dir, stop_after=stop_after,
+               start_at=start_at)
     if select and stop_after is None and not read_meta(out_dir).get("curriculum_complete"):
         select_stage(out_dir, stages, workers=workers)
     click.echo(f"checkpoint: {out_dir}")
