@@ -47,6 +47,7 @@ class Stage:
     # > 0: each TRPO iteration's batch is spread over this many designs drawn afresh from the
     # design space (roach_design.sim.design_space), on design_obstacles (empty: the stage's own)
     design_samples: int = 0
+    # with design_samples 0: the batch's paths go in turn to the stage's own design on each of these
     design_obstacles: tuple[str, ...] = ()
 
     def design(self, base: Design) -> Design:

@@ -188,6 +188,8 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
         if stage.design_samples:
             algo = checkpoint.widened(algo)  # a policy from before the design block learns to read it
         with Sampler(design, stage.env_config(), n_workers=workers) as sampler:
+            if stage.design_obstacles and not stage.design_samples:  # fixed conditions: set once
+                sampler.set_conditions(training_designs(design, stage, algo.config.seed, algo.iteration))
             if stage.kind == "imitate":
                 stats = imitate(algo, stage, design, sampler, algo.config.seed)
                 done = True
@@ -221,7 +223,10 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
 
 def training_designs(design: Design, stage: Stage, seed: int, iteration: int) -> list[Design]:
     """The designs one iteration of a design stage is spread over: a function of seed and iteration,
-    so a resumed run draws what the uninterrupted one would have."""
+    so a resumed run draws what the uninterrupted one would have. Without design samples: the
+    stage's own design on each of its ``design_obstacles`` (none: the design alone)."""
+    if not stage.design_samples:
+        return [apply_obstacle(design, o) for o in stage.design_obstacles] or [design]
     rng = stream_rng(path_seed(seed, iteration), DESIGN_STREAM)
     return [draw_design(design, rng, stage.design_obstacles) for _ in range(stage.design_samples)]
 

@@ -121,6 +121,30 @@ def test_a_design_stage_trains_and_its_obstacles_are_checked(tmp_path) -> None:
         load_curriculum(bad)
 
 
+def test_a_stage_without_design_samples_spreads_its_batch_over_its_obstacles(tmp_path, monkeypatch) -> None:
+    """climb-heights: the default design on each listed step, every other path, and no design block grown."""
+    cur = tmp_path / "cur.toml"
+    cur.write_text('[[stage]]\nname = "h"\nhorizon_actions = 5\nmax_iterations = 1\nmin_iterations = 1\n'
+                   'design_obstacles = ["step:0.04", "step:0.06"]\n')
+    stage = load_curriculum(cur)[0]
+    base = stage.design(Design())
+    designs = training_designs(base, stage, seed=0, iteration=0)
+    assert [d.arena.step_height_m for d in designs] == [0.04, 0.06]
+    assert all(d.replace(**{"arena.step_height_m": base.arena.step_height_m}) == base for d in designs)
+    assert designs == training_designs(base, stage, seed=5, iteration=9)  # fixed, not drawn
+    set_to: list[list[Design]] = []
+    real = Sampler.set_conditions
+    monkeypatch.setattr(Sampler, "set_conditions", lambda self, ds: (set_to.append(list(ds)), real(self, ds))[1])
+    out = train_base(tmp_path / "run", cur, TRPOConfig(batch_actions=40, seed=1), workers=0)
+    assert set_to == [designs]  # set once for the stage
+    assert checkpoint.read_meta(out)["obs_dim"] == OBS_DIM
+    with Sampler(base, EnvConfig(horizon_actions=5), n_workers=0) as sampler:
+        sampler.set_conditions(designs)
+        paths = sampler.collect(TRPO(OBS_DIM, ACT_DIM).actor(), 40, seed=0)
+    heights = [round(float(p.obs[0, INDEX["obstacle.size"]]), 3) for p in paths]
+    assert heights.count(0.04) == heights.count(0.06) == len(paths) // 2  # dealt out evenly
+
+
 def test_drawn_designs_are_buildable_and_run_from_the_base_to_the_corners() -> None:
     rng = np.random.default_rng(0)
     feats = np.stack([design_features(draw_design(Design(), rng)) for _ in range(200)])
