@@ -154,6 +154,11 @@ def test_compare_pools_seeds_into_one_paired_test(tmp_path) -> None:
     assert json.loads(one.output)["difference"] == per[1]["difference"]  # a seed's episodes do not depend on the others
     again = CliRunner().invoke(main, [*args, "--seed", "1", "--seed", "1"])
     assert again.exit_code == 2 and "each seed once" in again.output
+    assert out["obstacle"] == "step:0.05"  # the design's, unless --obstacle puts it on another
+    high = CliRunner().invoke(main, [*args, "--seed", "1", "--obstacle", "step:0.06"], catch_exceptions=False)
+    assert json.loads(high.output)["obstacle"] == "step:0.06"
+    bad = CliRunner().invoke(main, [*args, "--obstacle", "stair:0.06"])
+    assert bad.exit_code != 0 and "--obstacle" in bad.output and "stair:0.06" in bad.output
 
 
 @pytest.mark.skipif(platform.machine() != "x86_64", reason="OpenBLAS's x86 kernel names")

@@ -26,6 +26,7 @@ from roach_design.core.limits import (
     MAX_TRIALS,
     MAX_WORKERS,
 )
+from roach_design.core.task import apply_obstacle
 from roach_design.sim.scripted import ScriptedClimber
 
 
@@ -104,8 +105,13 @@ def out_dir_option(required: bool = True, help: str = "output folder") -> Any:
                         callback=out_dir_callback, help=help)
 
 
-def load_design(path: str | None) -> Design:
-    return Design.load(path) if path else Design()
+def load_design(path: str | None, obstacle: str | None = None) -> Design:
+    """The design file's design (none: the paper's), on ``obstacle`` if one is given (``--obstacle``)."""
+    return apply_obstacle(Design.load(path) if path else Design(), obstacle)
+
+
+obstacle_option = click.option("--obstacle", default=None,
+                               help="step:0.05 (m) or slope:30 (deg) or flat; default: the design's")
 
 
 def load_actor(policy_dir: str | None, controller: str | None) -> Any:

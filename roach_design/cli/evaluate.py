@@ -16,10 +16,11 @@ from roach_design.cli.common import (
     actor_options,
     load_actor,
     load_design,
+    obstacle_option,
     out_dir_option,
 )
 from roach_design.core.machine import machine
-from roach_design.core.task import PAPER_BACK_START_XY_M, apply_obstacle
+from roach_design.core.task import PAPER_BACK_START_XY_M, obstacle_name
 from roach_design.evaluation.evaluate import (
     DEFAULT_EPISODES,
     DEFAULT_SEED,
@@ -35,7 +36,7 @@ from roach_design.evaluation.evaluate import (
 @click.pass_context
 @actor_options
 @click.option("--scenario", default="full", show_default=True, type=click.Choice(["full", "I", "II", "III"]))
-@click.option("--obstacle", default=None, help="step:0.05 (m) or slope:30 (deg) or flat; default: the design's")
+@obstacle_option
 @click.option("--start-x", type=Finite(-1.0, 1.0), default=None,
               help=f"primitive I: back robot's x2 (m) [default {PAPER_BACK_START_XY_M[0]}]")
 @click.option("--start-y", type=Finite(-1.0, 1.0), default=None,
@@ -54,7 +55,7 @@ def evaluate_cmd(ctx, policy_dir, controller, design_path, scenario, obstacle, s
     """
     if ctx.invoked_subcommand is not None:
         return
-    design = apply_obstacle(load_design(design_path), obstacle)
+    design = load_design(design_path, obstacle)
     actor = load_actor(policy_dir, controller)
     start_xy = None
     if start_x is not None or start_y is not None:
@@ -105,12 +106,14 @@ def evaluate_table_cmd(policy_dir, controller, design_path, episodes, seed, work
 @click.option("--against", "against_dir", required=True, type=click.Path(), help="the policy it is compared with")
 @click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML (default: the paper's)")
 @click.option("--scenario", default="full", show_default=True, type=click.Choice(["full", "I", "II", "III"]))
+@obstacle_option
 @click.option("--episodes", default=200, show_default=True, type=EPISODES, help="episodes per seed")
 @click.option("--seed", "seeds", default=(DEFAULT_SEED,), show_default=True, type=SEED, multiple=True,
               help="repeat to pool seeds: --seed 0 --seed 1 --seed 2 (each seed's episodes are distinct)")
 @click.option("--workers", default=2, show_default=True, type=WORKERS)
 @click.option("--json", "as_json", is_flag=True)
-def evaluate_compare_cmd(policy_dir, against_dir, design_path, scenario, episodes, seeds, workers, as_json) -> None:
+def evaluate_compare_cmd(policy_dir, against_dir, design_path, scenario, obstacle, episodes, seeds, workers,
+                         as_json) -> None:
     """Two policies on the same seeded episodes: each success rate, and the paired difference.
 
     With several seeds, each seed's comparison is printed and then the pooled one: one
@@ -119,13 +122,14 @@ def evaluate_compare_cmd(policy_dir, against_dir, design_path, scenario, episode
     if len(set(seeds)) != len(seeds):
         raise click.BadParameter(f"{list(seeds)}: each seed once (a repeated seed repeats its episodes)",
                                  param_hint="'--seed'")
-    design = load_design(design_path)
+    design = load_design(design_path, obstacle)
     a_actor, b_actor = load_actor(policy_dir, None), load_actor(against_dir, None)
     runs = [(evaluate(a_actor, design, scenario, episodes, s, workers=workers),
              evaluate(b_actor, design, scenario, episodes, s, workers=workers)) for s in seeds]
 
     def row(c: dict, seed: int | list[int]) -> dict:
-        return {"scenario": scenario, "episodes": c["episodes"], "seed": seed, "policy": policy_dir,
+        return {"scenario": scenario, "obstacle": obstacle_name(design), "episodes": c["episodes"], "seed": seed,
+                "policy": policy_dir,
                 "against": against_dir, "policy_success": c["a_success"], "policy_ci95": c["a_ci95"],
                 "against_success": c["b_success"], "against_ci95": c["b_ci95"], "difference": c["difference"],
                 "paired_ci95": c["paired_ci95"], "mcnemar_p": c["mcnemar_p"],
@@ -141,7 +145,7 @@ def evaluate_compare_cmd(policy_dir, against_dir, design_path, scenario, episode
     for out in rows:
         where = f"seed {out['seed']}" if isinstance(out["seed"], int) else \
             "pooled over seeds " + ", ".join(map(str, out["seed"]))
-        click.echo(f"{where}, {out['episodes']} episodes:")
+        click.echo(f"{where}, {out['episodes']} episodes on {out['obstacle']}:")
         for name, key in ((policy_dir, "policy"), (against_dir, "against")):
             lo, hi = out[f"{key}_ci95"]
             click.echo(f"  {name}: {out[f'{key}_success']:.1%} (95% CI {lo:.1%} to {hi:.1%})")

@@ -4,8 +4,16 @@ from __future__ import annotations
 
 import click
 
-from roach_design.cli.common import HORIZON, PIXELS, SEED, actor_options, check_writable_file, load_actor, load_design
-from roach_design.core.task import apply_obstacle
+from roach_design.cli.common import (
+    HORIZON,
+    PIXELS,
+    SEED,
+    actor_options,
+    check_writable_file,
+    load_actor,
+    load_design,
+    obstacle_option,
+)
 from roach_design.evaluation.render import render_episode
 from roach_design.sim.tasks import env_config_for
 
@@ -13,7 +21,7 @@ from roach_design.sim.tasks import env_config_for
 @click.command("render")
 @actor_options
 @click.option("--scenario", default="II", show_default=True, type=click.Choice(["full", "I", "II", "III"]))
-@click.option("--obstacle", default=None, help="step:0.05 or slope:30 or flat")
+@obstacle_option
 @click.option("--horizon", type=HORIZON, default=None, help="seconds")
 @click.option("--seed", default=0, show_default=True, type=SEED)
 @click.option("--width", default=640, show_default=True, type=PIXELS)
@@ -22,7 +30,7 @@ from roach_design.sim.tasks import env_config_for
 def render_cmd(policy_dir, controller, design_path, scenario, obstacle, horizon, seed, width, height, out_path):
     """Render one episode offscreen (EGL or OSMesa), the camera following the pair."""
     check_writable_file("--out", out_path, (".mp4", ".gif", ".png"))
-    design = apply_obstacle(load_design(design_path), obstacle)
+    design = load_design(design_path, obstacle)
     res = render_episode(design, load_actor(policy_dir, controller), env_config_for(scenario, horizon), seed,
                          out_path, width, height)
     click.echo(f"{res['path']}: {res['frames']} frames, outcome {res['outcome']}")
