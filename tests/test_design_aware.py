@@ -159,3 +159,12 @@ def test_the_shipped_base_policy_reads_the_design() -> None:
     assert meta["obs_dim"] == OBS_DIM and meta["stage"] == load_curriculum()[-1].name
     assert algo.norm.fixed == DESIGN and np.all(algo.norm.mean[DESIGN] == 0) and np.all(algo.norm.var[DESIGN] == 1)
     assert algo.policy.mean_net[0].weight[:, DESIGN].abs().max() > 0  # trained on the block, not zero-padded
+
+
+def test_every_committed_curriculum_still_loads() -> None:
+    """The stage files kept beside their weights are the commands that made them: a field renamed
+    or a range narrowed later must not leave one that no longer runs."""
+    files = sorted(ROOT.glob("policies/**/curriculum*.toml"))
+    assert len(files) >= 4
+    for f in files:
+        assert load_curriculum(f), f
