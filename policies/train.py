@@ -188,8 +188,6 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
         if stage.design_samples:
             algo = checkpoint.widened(algo)  # a policy from before the design block learns to read it
         with Sampler(design, stage.env_config(), n_workers=workers) as sampler:
-            if stage.design_obstacles and not stage.design_samples:  # fixed conditions: set once
-                sampler.set_conditions(training_designs(design, stage, algo.config.seed, algo.iteration))
             if stage.kind == "imitate":
                 stats = imitate(algo, stage, design, sampler, algo.config.seed)
                 done = True
@@ -199,8 +197,7 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
                 continue
             returns = [r["mean_return"] for r in rows if r["stage_index"] == stage_index]
             while stage_iter < stage.max_iterations and not stage.plateaued(returns):
-                if stage.design_samples:
-                    sampler.set_conditions(training_designs(design, stage, algo.config.seed, algo.iteration))
+                sampler.set_conditions(training_designs(design, stage, algo.config.seed, algo.iteration))
                 stats = algo.train_iteration(sampler)
                 paths = stats.pop("_paths")
                 stage_iter += 1

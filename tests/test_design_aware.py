@@ -136,7 +136,7 @@ def test_a_stage_without_design_samples_spreads_its_batch_over_its_obstacles(tmp
     real = Sampler.set_conditions
     monkeypatch.setattr(Sampler, "set_conditions", lambda self, ds: (set_to.append(list(ds)), real(self, ds))[1])
     out = train_base(tmp_path / "run", cur, TRPOConfig(batch_actions=40, seed=1), workers=0)
-    assert set_to == [designs]  # set once for the stage
+    assert set_to == [designs]  # its one iteration spread over both steps
     assert checkpoint.read_meta(out)["obs_dim"] == OBS_DIM
     with Sampler(base, EnvConfig(horizon_actions=5), n_workers=0) as sampler:
         sampler.set_conditions(designs)
