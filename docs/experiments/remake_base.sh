@@ -3,7 +3,7 @@
 # climb-mix and climb-designs (seed 0), then climb-edge (seed 2), the commands in
 # policies/base/README.md. Run it on free cores: the times are the point.
 #
-#   bash docs/experiments/remake_base.sh OUT      (about 100 min on 2 cores)
+#   bash docs/experiments/remake_base.sh OUT      (106 min on 2 free cores)
 #
 # OUT/clone, OUT/designs and OUT/edge hold each step's checkpoint and log; OUT/times.txt
 # the seconds each step took.
