@@ -154,3 +154,16 @@ def check_stage_name(stages: list[Stage], name: str | None, option: str = "--sto
     names = [s.name for s in stages]
     if name is not None and name not in names:
         raise OptionError(option, name, f"the name of a stage of the curriculum: {', '.join(names)}")
+
+
+def with_iterations(stages: list[Stage], iterations: dict[str, int]) -> list[Stage]:
+    """The stages with some TRPO stages run for exactly N iterations (``--iterations STAGE=N``):
+    training a stage longer, or on past its end by resuming, without a copy of the curriculum."""
+    for name, n in iterations.items():
+        check_stage_name(stages, name, "--iterations")
+        if next(s for s in stages if s.name == name).kind != "trpo":
+            raise OptionError("--iterations", f"{name}={n}", "a TRPO stage (an imitation stage has no iterations)")
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_ITERATIONS:
+            raise OptionError("--iterations", f"{name}={n}", f"STAGE=N with N an integer from 1 to {MAX_ITERATIONS}")
+    return [dataclasses.replace(s, max_iterations=iterations[s.name], min_iterations=iterations[s.name])
+            if s.name in iterations else s for s in stages]

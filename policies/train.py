@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import torch
 
 from policies import checkpoint
-from policies.curriculum import Stage, check_stage_name, load_curriculum
+from policies.curriculum import Stage, check_stage_name, load_curriculum, with_iterations
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.design import Design
 from roach_design.core.errors import OptionError
@@ -129,8 +129,10 @@ class NoisyTeacher:
 def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config: TRPOConfig | None = None,
                workers: int = 2, base_design: Design | None = None,
                progress: Callable[[dict[str, Any]], None] | None = None, init: str | Path | None = None,
-               stop_after: str | None = None, start_at: str | None = None) -> Path:
-    """Train the curriculum into ``out_dir``, resuming from its checkpoint if one is there.
+               stop_after: str | None = None, start_at: str | None = None,
+               iterations: dict[str, int] | None = None) -> Path:
+    """Train the curriculum into ``out_dir``, resuming from its checkpoint if one is there (a
+    stage it finished runs on if the curriculum now gives it more iterations).
 
     A finished run (``curriculum_complete`` in the checkpoint, e.g. after model selection
     replaced it with an earlier stage's policy) is left as it is. ``init``: a checkpoint
@@ -140,8 +142,9 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
     run ends once that stage is done (e.g. the behaviour clone alone), and resumes from there.
     ``start_at``: with ``init``, the stage to begin with, so one stage of the curriculum can be
     run on from a checkpoint of the stages before it without copying the stage into a file.
+    ``iterations``: {stage: N}, those stages run for exactly N iterations.
     """
-    stages = load_curriculum(curriculum)
+    stages = with_iterations(load_curriculum(curriculum), iterations or {})
     check_stage_name(stages, stop_after)  # refused before the output folder is made
     check_stage_name(stages, start_at, "--start-at")
     names = [s.name for s in stages]
@@ -159,7 +162,9 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
             return out
         algo, meta = checkpoint.load(out)
         stage_index, stage_iter = meta["stage_index"], meta["stage_iteration"]
-        done = meta.get("stage_done", False)
+        # a finished stage whose curriculum now allows more iterations runs on (a longer stage
+        # from the start would have drawn the same batches), so "train longer" is an edit
+        done = meta.get("stage_done", False) and not _runs_on(stages[stage_index], stage_iter)
         elapsed = float(meta.get("wall_s", 0.0))
         rows = [r for r in rows if r["iteration"] < algo.iteration]  # drop rows past the checkpoint
     elif init is not None:
@@ -216,6 +221,10 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
     if rows:
         learning_curve(out)
     return out
+
+
+def _runs_on(stage: Stage, stage_iter: int) -> bool:
+    return stage.kind == "trpo" and stage_iter < stage.max_iterations
 
 
 def training_designs(design: Design, stage: Stage, seed: int, iteration: int) -> list[Design]:

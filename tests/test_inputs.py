@@ -214,6 +214,8 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
     _refused(["train", "base", "--stop-after", "no-such-stage", "--out", str(tmp_path / "b")])
     _refused(["train", "base", "--start-at", "no-such-stage", "--init", str(base), "--out", str(tmp_path / "b")])
     _refused(["train", "base", "--start-at", "climb-edge", "--out", str(tmp_path / "b")])  # needs --init
+    for bad in ("climb-edge", "climb-edge=0", "climb-edge=x", "no-such-stage=5", "imitate-scripted=5"):
+        _refused(["train", "base", "--iterations", bad, "--out", str(tmp_path / "b")])
     # study commands: bad counts, ports, a study that does not exist
     spec = tmp_path / "spec.toml"
     spec.write_text(SPEC_OK.format(base=base))

@@ -189,6 +189,29 @@ def test_a_run_stopped_after_a_stage_resumes_from_it(tmp_path) -> None:
         assert torch.equal(pa_, pb)
 
 
+def test_a_finished_stage_runs_on_when_its_curriculum_gives_it_more_iterations(tmp_path) -> None:
+    """Training longer needs no copy of the curriculum (``--iterations STAGE=N``): the finished
+    run's last stage continues to the same weights and log as the longer stage from the start."""
+    cur = tmp_path / "cur.toml"
+    cur.write_text(TINY)
+    cfg = TRPOConfig(batch_actions=200, seed=1)
+    import pandas as pd
+
+    run = train_base(tmp_path / "run", cur, cfg, workers=0)
+    assert pd.read_parquet(run / "log.parquet")["stage"].tolist() == ["flat"] * 2 + ["step"] * 2
+    on = train_base(tmp_path / "run", cur, cfg, workers=0, iterations={"step": 4})
+    straight = train_base(tmp_path / "straight", cur, cfg, workers=0, iterations={"step": 4})
+    a, b = pd.read_parquet(on / "log.parquet"), pd.read_parquet(straight / "log.parquet")
+    assert a["stage"].tolist() == ["flat"] * 2 + ["step"] * 4
+    assert a["mean_return"].tolist() == b["mean_return"].tolist()
+    x, _ = checkpoint.load(on)
+    y, _ = checkpoint.load(straight)
+    for pa_, pb in zip(x.policy.parameters(), y.policy.parameters(), strict=True):
+        assert torch.equal(pa_, pb)
+    again = train_base(tmp_path / "run", cur, cfg, workers=0, iterations={"step": 4})  # nothing more to run
+    assert len(pd.read_parquet(again / "log.parquet")) == 6
+
+
 def test_one_stage_runs_on_from_a_checkpoint_as_its_own_curriculum_would(tmp_path) -> None:
     """``start_at``: a stage of the curriculum run from a checkpoint of the stages before it gives
     the same weights as a file holding that stage alone, so the stage is written once."""

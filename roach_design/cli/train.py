@@ -8,7 +8,7 @@ import click
 from rich.console import Console
 
 from policies.checkpoint import check, read_meta
-from policies.curriculum import check_stage_name, load_curriculum
+from policies.curriculum import check_stage_name, load_curriculum, with_iterations
 from policies.finetune import FineTuneTask, fine_tune
 from policies.train import train_base
 from policies.trpo import TRPOConfig
@@ -33,6 +33,16 @@ def train() -> None:
     """Train the base curriculum policy or fine-tune it on a design."""
 
 
+def _stage_iterations(items: tuple[str, ...]) -> dict[str, int]:
+    out = {}
+    for item in items:
+        name, sep, n = item.partition("=")
+        if not sep or not n.strip().isdigit():
+            raise OptionError("--iterations", item, "STAGE=N, a stage's name and a whole number of iterations")
+        out[name.strip()] = int(n)
+    return out
+
+
 @train.command("base")
 @click.option("--curriculum", type=click.Path(dir_okay=False), default=None, help="curriculum TOML")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
@@ -51,11 +61,15 @@ def train() -> None:
               help="end once this stage is done (no model selection), e.g. imitate-scripted for the clone alone")
 @click.option("--start-at", default=None, metavar="STAGE",
               help="with --init: begin at this stage, e.g. climb-edge from a checkpoint of the stages before it")
+@click.option("--iterations", "stage_iterations", multiple=True, metavar="STAGE=N",
+              help="run this TRPO stage for exactly N iterations (repeatable); on a finished run's folder, "
+                   "its last stage runs on to N")
 def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, max_kl, select, init_dir,
-                   stop_after, start_at) -> None:
+                   stop_after, start_at, stage_iterations) -> None:
     """Run (or resume) the curriculum; per-iteration log in OUT/log.parquet."""
     console = Console(stderr=True)
-    stages = load_curriculum(curriculum)  # a bad file is refused before any work
+    iterations = _stage_iterations(stage_iterations)
+    stages = with_iterations(load_curriculum(curriculum), iterations)  # a bad file is refused before any work
     check_stage_name(stages, stop_after)
     check_writable_dir("--out", out_dir)
     if init_dir is not None:
@@ -75,7 +89,7 @@ def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_s
 
     cfg = TRPOConfig(seed=seed, batch_actions=batch_actions, init_log_std=init_log_std, max_kl=max_kl)
     train_base(out_dir, curriculum, cfg, workers=workers, progress=show, init=init_dir, stop_after=stop_after,
-               start_at=start_at)
+               start_at=start_at, iterations=iterations)
     if select and stop_after is None and not read_meta(out_dir).get("curriculum_complete"):
         select_stage(out_dir, stages, workers=workers)
     click.echo(f"checkpoint: {out_dir}")
