@@ -164,7 +164,8 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
         stage_index, stage_iter = meta["stage_index"], meta["stage_iteration"]
         # a finished stage whose curriculum now allows more iterations runs on (a longer stage
         # from the start would have drawn the same batches), so "train longer" is an edit
-        done = meta.get("stage_done", False) and not _runs_on(stages[stage_index], stage_iter)
+        done = meta.get("stage_done", False) and not (
+            stage_index < len(stages) and _runs_on(stages[stage_index], stage_iter))
         elapsed = float(meta.get("wall_s", 0.0))
         rows = [r for r in rows if r["iteration"] < algo.iteration]  # drop rows past the checkpoint
     elif init is not None:
