@@ -4,6 +4,8 @@ parameter with its interval, and the best design's pictures, on one Markdown pag
 from __future__ import annotations
 
 import shutil
+import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +33,20 @@ def _save_mpl(ax_or_fig: Any, path: Path) -> Path:
     return path
 
 
+def importance_target(directions: list[str]) -> Callable[[optuna.trial.FrozenTrial], float] | None:
+    """The target the importance plot ranks parameters by, or None for a single objective.
+
+    With a target, optuna's default evaluator (PED-ANOVA) ranks the parameters that reach *low*
+    target values, whatever the study's direction; the primary objective (success) is
+    maximized, so a Pareto study hands it the negative, or the plot would rank what makes a
+    design fail.
+    """
+    if len(directions) == 1:
+        return None
+    sign = -1.0 if directions[0] == "maximize" else 1.0
+    return lambda t: sign * t.values[0]
+
+
 def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[str, Path]:
     import optuna.visualization as vis
     import optuna.visualization.matplotlib as vm
@@ -52,12 +68,17 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
     notes = []
     for key, (mpl_fn, html_fn) in plots.items():
         kw = {} if key == "pareto" else {"target": target, "target_name": target_name}
-        try:
-            files[f"{key}_png"] = _save_mpl(mpl_fn(study, **kw), out / f"{key}.png")
-            html_fn(study, **kw).write_html(str(out / f"{key}.html"), include_plotlyjs="cdn")
-            files[f"{key}_html"] = out / f"{key}.html"
-        except (ValueError, RuntimeError) as exc:
-            notes.append(f"- {key}: not drawn ({exc})")
+        if key == "importances":
+            kw["target"] = importance_target(spec.directions)
+        with warnings.catch_warnings():
+            # importance_target has already made the maximized success a low-is-better target
+            warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator computes")
+            try:
+                files[f"{key}_png"] = _save_mpl(mpl_fn(study, **kw), out / f"{key}.png")
+                html_fn(study, **kw).write_html(str(out / f"{key}.html"), include_plotlyjs="cdn")
+                files[f"{key}_html"] = out / f"{key}.html"
+            except (ValueError, RuntimeError) as exc:
+                notes.append(f"- {key}: not drawn ({exc})")
     if len(spec.directions) == 1 and complete:  # the cost a builder pays, beside the success it buys
         files["cost_pareto_png"], front = _cost_front(study, spec, out / "cost_pareto.png")
         notes.append("- Pareto front of screening success against the magnets' mass (computed from the trials; "

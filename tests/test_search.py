@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import optuna
 import pandas as pd
 import pyarrow.dataset as ds
@@ -233,3 +234,22 @@ def test_export_best_refuses_when_the_policy_is_gone(tiny_study, tmp_path) -> No
     with pytest.raises(StudyError, match="policy"):
         studies.export_best("gone", tmp_path / "best")
     assert not (tmp_path / "best").exists()
+
+
+def test_a_pareto_studys_importance_plot_ranks_what_makes_a_design_succeed() -> None:
+    """Success needs x high; failure comes from y low. Optuna's default evaluator ranks what
+    reaches low target values, so handed success itself it would put y first."""
+    from optuna.distributions import FloatDistribution
+    from optuna.trial import create_trial
+
+    from search.report import importance_target
+
+    rng = np.random.default_rng(0)
+    study = optuna.create_study(directions=["maximize", "minimize"])
+    dist = {"x": FloatDistribution(0.0, 1.0), "y": FloatDistribution(0.0, 1.0)}
+    for x, y in rng.uniform(size=(300, 2)):
+        success = 0.5 + 0.4 * (x > 0.8) - 0.4 * (y < 0.1) + 0.01 * rng.standard_normal()
+        study.add_trial(create_trial(params={"x": x, "y": y}, distributions=dist, values=[success, 1.0]))
+    ranked = optuna.importance.get_param_importances(study, target=importance_target(["maximize", "minimize"]))
+    assert list(ranked)[0] == "x", ranked
+    assert importance_target(["maximize"]) is None  # a single objective: the study's own direction
