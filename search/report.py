@@ -37,14 +37,11 @@ def importance_target(directions: list[str]) -> Callable[[optuna.trial.FrozenTri
     """The target the importance plot ranks parameters by, or None for a single objective.
 
     With a target, optuna's default evaluator (PED-ANOVA) ranks the parameters that reach *low*
-    target values, whatever the study's direction; the primary objective (success) is
-    maximized, so a Pareto study hands it the negative, or the plot would rank what makes a
-    design fail.
+    target values, whatever the study's direction; the primary objective (success) is always
+    maximized (``StudySpec.directions``), so a Pareto study hands it the negative, or the plot
+    would rank what makes a design fail.
     """
-    if len(directions) == 1:
-        return None
-    sign = -1.0 if directions[0] == "maximize" else 1.0
-    return lambda t: sign * t.values[0]
+    return None if len(directions) == 1 else (lambda t: -t.values[0])
 
 
 def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[str, Path]:

@@ -12,6 +12,8 @@ import pandas as pd
 import pyarrow.dataset as ds
 import pytest
 import torch
+from optuna.distributions import FloatDistribution
+from optuna.trial import create_trial
 
 from policies import checkpoint
 from policies.trpo import TRPO
@@ -19,6 +21,7 @@ from roach_design.core.design import Design
 from roach_design.core.errors import SpecError, StudyError
 from roach_design.sim.env import ACT_DIM, OBS_DIM
 from search import study as studies
+from search.report import importance_target
 from search.spec import load_spec, parse_spec
 
 GOOD = """
@@ -239,11 +242,6 @@ def test_export_best_refuses_when_the_policy_is_gone(tiny_study, tmp_path) -> No
 def test_a_pareto_studys_importance_plot_ranks_what_makes_a_design_succeed() -> None:
     """Success needs x high; failure comes from y low. Optuna's default evaluator ranks what
     reaches low target values, so handed success itself it would put y first."""
-    from optuna.distributions import FloatDistribution
-    from optuna.trial import create_trial
-
-    from search.report import importance_target
-
     rng = np.random.default_rng(0)
     study = optuna.create_study(directions=["maximize", "minimize"])
     dist = {"x": FloatDistribution(0.0, 1.0), "y": FloatDistribution(0.0, 1.0)}
