@@ -261,7 +261,8 @@ def test_fine_tune_starts_from_a_checkpoint_on_a_changed_design(tmp_path) -> Non
     before, _ = checkpoint.load(base)
     assert np.array_equal(before.norm.mean, algo.norm.mean) and np.array_equal(before.norm.var, algo.norm.var)
     assert meta["norm_frozen"] and meta["critic_trained"]
-    assert float(algo.policy.log_std.detach().max()) < np.log(task.exploration_std) + 0.1  # started there; TRPO moves it little
+    # started there; TRPO moves it little
+    assert float(algo.policy.log_std.detach().max()) < np.log(task.exploration_std) + 0.1
 
 
 def test_actor_noise_and_start_noise_are_independent() -> None:
