@@ -48,19 +48,19 @@ if __name__ == "__main__":
 
         def keep(i: int, algo) -> None:
             if i + 1 in marks:
-                snapshots[i + 1] = (algo.actor(deterministic=True), algo.actor(deterministic=False))
+                snapshots[i + 1] = algo.actor(deterministic=False)  # its mean action: replace(..., deterministic=True)
                 seconds[i + 1] = time.perf_counter() - t0
 
         _, log = fine_tune(policy, design, task, options.get("out"), sampler=sampler, after_iteration=keep)
         print(json.dumps({"batch_success": [round(r["success_estimate"], 3) for r in log]}), flush=True)
         for n in marks:
-            c = paired(run(snapshots[n][0]), zero)
+            c = paired(run(replace(snapshots[n], deterministic=True)), zero)
             row = {"design": design_name, "batch": batch, "max_kl": max_kl, "finetune_seed": task.seed,
                    "iterations": n, "actions": n * batch,
                    "finetune_s": round(seconds[n], 1), "zero_shot": c["b_success"], "fine_tuned": c["a_success"],
                    "difference": c["difference"], "ci95": c["paired_ci95"], "mcnemar_p": c["mcnemar_p"]}
             if sampled:
-                s = paired(run(snapshots[n][1]), zero_sampled)
+                s = paired(run(snapshots[n]), zero_sampled)
                 row.update(sampled_zero_shot=s["b_success"], sampled_fine_tuned=s["a_success"],
                            sampled_difference=s["difference"], sampled_ci95=s["paired_ci95"],
                            sampled_mcnemar_p=s["mcnemar_p"])
