@@ -2,7 +2,8 @@
 
 A trial's value is a screen (tens of episodes, one fine-tune seed, the episodes the
 sampler steered towards). The study's top ``confirm.top_k`` designs and the baseline are
-each fine-tuned again with ``confirm.finetune_seeds`` fresh seeds and evaluated on
+each fine-tuned again with ``confirm.finetune_seeds`` fresh seeds (for the screening's
+budget, or ``confirm.finetune_iterations`` x ``confirm.finetune_batch_actions``) and evaluated on
 ``confirm.episodes`` episodes whose seeds are disjoint from the screening's and the same
 for every design, so the best can be compared with the baseline episode by episode.
 """
@@ -44,7 +45,7 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
     conditions = spec.conditions(design)
     per = spec.confirm_episodes // spec.confirm_finetune_seeds
     rows, successes = [], []
-    task0 = spec.finetune_task()
+    task0 = spec.confirm_finetune_task()
     with Sampler(conditions[0], task0.env_config(), n_workers=sampling_workers, conditions=conditions) as sampler:
         for j in range(spec.confirm_finetune_seeds):
             ft_seed = spec.confirm_finetune_seed(j)
@@ -67,6 +68,7 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
     n, k = len(successes), sum(successes)
     return {"params": params, "design_hash": design.digest(), "successes": successes, "episodes": n,
             "success_rate": k / n, "ci95": list(wilson_interval(k, n)), "rows": rows,
+            "finetune_iterations": task0.iterations, "finetune_batch_actions": task0.batch_actions,
             "policy": str(folder / "finetune-seed-0" / "policy") if task0.iterations > 0 else str(spec.base_policy_dir)}
 
 

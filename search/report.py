@@ -109,6 +109,16 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
     return files
 
 
+def _confirm_budget(b: dict[str, Any]) -> str:
+    """The confirmation's fine-tune budget (studies confirmed before it was recorded say nothing)."""
+    if "confirmed_finetune_iterations" not in b:
+        return ""
+    if b["confirmed_finetune_iterations"] == 0:
+        return " Every design was confirmed zero-shot (the base policy, not fine-tuned)."
+    return (f" Every confirmed design, the baseline too, was fine-tuned {b['confirmed_finetune_iterations']} x "
+            f"{b['confirmed_finetune_batch_actions']:,} actions per fine-tune seed.")
+
+
 def _result_lines(name: str, storage: str | None) -> list[str]:
     """The result first: the confirmed best against the baseline on the same fresh episodes."""
     s = studies.status(name, storage)
@@ -126,7 +136,9 @@ def _result_lines(name: str, storage: str | None) -> list[str]:
              f"Best confirmed design: trial #{b['trial']}{' (the baseline itself)' if b['is_baseline'] else ''}, "
              f"success {b['confirmed_success_rate']:.1%} (95% Wilson {b['confirmed_ci95'][0]:.1%} to "
              f"{b['confirmed_ci95'][1]:.1%}) over {b['confirmed_episodes']} episodes; baseline (trial "
-             f"#{base['trial']}) {base['confirmed_success_rate']:.1%} on the same episodes.", "",
+             f"#{base['trial']}) {base['confirmed_success_rate']:.1%} on the same episodes."
+             + _confirm_budget(b),
+             "",
              ("**The baseline itself is the best confirmed design**: no searched design beat it on fresh seeds."
               if b["is_baseline"] else
               f"Best minus baseline: {s['improvement']:+.1%}, paired 95% interval {d[0]:+.1%} to {d[1]:+.1%}, "

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +86,8 @@ class StudySpec:
     confirm_top_k: int = 3
     confirm_episodes: int = 200
     confirm_finetune_seeds: int = 2
+    confirm_finetune_iterations: int | None = None  # None: the screening's [budget] values
+    confirm_finetune_batch_actions: int | None = None
     baseline: tuple[tuple[str, Any], ...] = ()  # the design the best is compared with; empty: Design()
     seed: int = 0
     secondary_objective: str | None = None
@@ -105,6 +107,19 @@ class StudySpec:
         return FineTuneTask(iterations=self.finetune_iterations, batch_actions=self.finetune_batch_actions,
                             scenario=self.scenario, horizon_s=self.horizon_s, seed=self.seed,
                             randomize=self.randomize, max_kl=self.finetune_max_kl)
+
+    def confirm_finetune_task(self) -> FineTuneTask:
+        """The confirmation's fine-tune: the trial's, with ``[confirm]``'s budget where it sets one.
+
+        A design far from what the base policy climbs may need far more samples than a trial
+        affords: the nose anchor gained nothing from 4 x 2,000 actions and +21 points from
+        40 x 5,000 (policies/base/README.md). The baseline gets the same budget, so the
+        comparison stays paired."""
+        t = self.finetune_task()
+        return replace(t, iterations=t.iterations if self.confirm_finetune_iterations is None
+                       else self.confirm_finetune_iterations,
+                       batch_actions=t.batch_actions if self.confirm_finetune_batch_actions is None
+                       else self.confirm_finetune_batch_actions)
 
     @property
     def directions(self) -> list[str]:
@@ -276,7 +291,10 @@ _SCHEMA: dict[str, dict[str, tuple[str | None, Any]]] = {
              "horizon_s": ("horizon_s", lambda w, v: _number(w, v, 0.0, MAX_HORIZON_S, low_open=True))},
     "confirm": {"top_k": ("confirm_top_k", lambda w, v: _int(w, v, 0, 100)),
                 "episodes": ("confirm_episodes", lambda w, v: _int(w, v, 2, MAX_EPISODES)),
-                "finetune_seeds": ("confirm_finetune_seeds", lambda w, v: _int(w, v, 1, 100))},
+                "finetune_seeds": ("confirm_finetune_seeds", lambda w, v: _int(w, v, 1, 100)),
+                "finetune_iterations": ("confirm_finetune_iterations", lambda w, v: _int(w, v, 0, MAX_ITERATIONS)),
+                "finetune_batch_actions": ("confirm_finetune_batch_actions",
+                                           lambda w, v: _int(w, v, 1, MAX_BATCH_ACTIONS))},
     "budget": {"finetune_iterations": ("finetune_iterations", lambda w, v: _int(w, v, 0, MAX_ITERATIONS)),
                "finetune_batch_actions": ("finetune_batch_actions", lambda w, v: _int(w, v, 1, MAX_BATCH_ACTIONS)),
                "finetune_max_kl": ("finetune_max_kl", lambda w, v: _number(w, v, 0.0, 1.0, low_open=True)),

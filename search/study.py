@@ -319,7 +319,8 @@ def status(name: str, storage: str | None = None) -> dict[str, Any]:
         out["best"] = {"trial": b["trial"], "params": b["params"], "is_baseline": b["baseline"],
                        "screening_success_rate": b["screening_success_rate"],
                        "confirmed_success_rate": b["success_rate"], "confirmed_episodes": b["episodes"],
-                       "confirmed_ci95": b["ci95"]}
+                       "confirmed_ci95": b["ci95"],
+                       **{f"confirmed_{k}": b[k] for k in ("finetune_iterations", "finetune_batch_actions") if k in b}}
         out["baseline"] = {"trial": base["trial"], "params": base["params"],
                            "confirmed_success_rate": base["success_rate"], "confirmed_episodes": base["episodes"],
                            "confirmed_ci95": base["ci95"]}

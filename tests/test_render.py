@@ -97,4 +97,5 @@ episodes = 2
     index = files["index"].read_text()
     assert "Best confirmed design" in index and "minus baseline, paired" in index and "Pareto front" in index
     assert "pareto.png" in index and "success_vs_params.png" in index
+    assert "confirmed zero-shot" in index  # its [budget] fine-tunes 0 iterations, and says so
     assert index.index("Result (confirmed") < index.index("pareto.png")  # the result comes first

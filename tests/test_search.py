@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import optuna
@@ -133,6 +134,7 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
     s = studies.status("tiny")
     assert s["best"]["confirmed_episodes"] == 4 and 0 <= s["best"]["confirmed_success_rate"] <= 1
     assert s["baseline"]["trial"] == 0 and len(s["improvement_ci95"]) == 2
+    assert (s["best"]["confirmed_finetune_iterations"], s["best"]["confirmed_finetune_batch_actions"]) == (1, 60)
     assert s["improvement_ci95"][0] <= s["improvement"] <= s["improvement_ci95"][1]
     assert {c["trial"] for c in s["confirmed"]} == {0, res["confirmed"][-1]["trial"]}  # baseline + top 1
     rows = pd.read_parquet(studies.run_dir("tiny") / "results" / "confirmations")
@@ -148,6 +150,31 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
     best = s["best"]
     assert Design.load(out / "design.toml").magnets.cover_m == pytest.approx(best["params"]["magnets.cover_m"])
     assert json.loads((out / "evaluation.json").read_text())["confirmed"]["trial"] == best["trial"]
+
+
+def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path) -> None:
+    """A design far from the base policy's competence needs more samples than a trial has
+    (the nose anchor: +21 points after 40 x 5,000 actions); [confirm] can give them, the
+    baseline the same, and the screening's budget stays the default."""
+    from policies.finetune import FINETUNE_LOG
+    from search.confirm import confirm_design
+
+    text = tiny_study.read_text()
+    assert load_spec(tiny_study).confirm_finetune_task() == load_spec(tiny_study).finetune_task()
+    spec = parse_spec(text.replace("[confirm]\n", "[confirm]\nfinetune_iterations = 3\nfinetune_batch_actions = 40\n"))
+    task = spec.confirm_finetune_task()
+    assert task == replace(spec.finetune_task(), iterations=3, batch_actions=40)  # the rest is the trial's
+    res = confirm_design(spec, spec.baseline_params(), tmp_path / "c", sampling_workers=0)
+    assert (res["finetune_iterations"], res["finetune_batch_actions"]) == (3, 40) and res["episodes"] == 4
+    for j in range(spec.confirm_finetune_seeds):
+        log = json.loads((tmp_path / "c" / f"finetune-seed-{j}" / "policy" / FINETUNE_LOG).read_text())
+        assert len(log) == 3 and all(row["actions"] >= 40 for row in log)
+    zero = parse_spec(text.replace("[confirm]\n", "[confirm]\nfinetune_iterations = 0\n"))
+    assert confirm_design(zero, zero.baseline_params(), tmp_path / "z", sampling_workers=0)["policy"] == \
+        str(zero.base_policy_dir)  # zero-shot confirmation: the base policy itself
+    for key, bad in (("finetune_iterations", -1), ("finetune_batch_actions", 0), ("finetune_iterations", 2.5)):
+        with pytest.raises(SpecError, match=f"confirm.{key}"):
+            parse_spec(text.replace("[confirm]\n", f"[confirm]\n{key} = {bad}\n"))
 
 
 def test_cli_study_commands(tiny_study, tmp_path) -> None:
