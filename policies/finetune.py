@@ -22,7 +22,7 @@ from policies.curriculum import final_stage
 from policies.train import success_estimate
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.design import Design
-from roach_design.core.errors import OptionError
+from roach_design.core.errors import OptionError, UserError
 from roach_design.sim.env import EnvConfig
 from roach_design.sim.sampling import Sampler
 from roach_design.sim.tasks import env_config_for
@@ -69,6 +69,22 @@ class FineTuneTask:
         return env_config_for(self.scenario, self.horizon_s, base=last)
 
 
+def finished(out_dir: str | Path, design: Design, task: FineTuneTask) -> bool:
+    """Whether ``out_dir`` holds this very fine-tune, finished: the same design and task (its
+    metadata is written last, so a killed fine-tune leaves none). Lets a long confirmation
+    resume at the fine-tune it was in, not at the start of its design."""
+    try:
+        meta = checkpoint.read_meta(out_dir)
+    except UserError:
+        return False
+    return meta.get("design_hash") == design.digest() and meta.get("finetune") == _task_meta(task)
+
+
+def _task_meta(task: FineTuneTask) -> dict[str, Any]:
+    """The task as its checkpoint records it (JSON's lists for the tuples)."""
+    return json.loads(json.dumps(task.__dict__))
+
+
 def fine_tune(policy_dir: str | Path, design: Design, task: FineTuneTask, out_dir: str | Path | None = None,
               workers: int = 2, sampler: Sampler | None = None,
               report: Callable[[int, dict[str, Any]], None] | None = None,
@@ -107,6 +123,6 @@ def fine_tune(policy_dir: str | Path, design: Design, task: FineTuneTask, out_di
             sampler.close()
     if out_dir:
         checkpoint.save(algo, out_dir, {"fine_tuned_from": str(policy_dir), "design": design.to_dict(),
-                                        "design_hash": design.digest(), "finetune": task.__dict__})
+                                        "design_hash": design.digest(), "finetune": _task_meta(task)})
         (Path(out_dir) / FINETUNE_LOG).write_text(json.dumps(log, indent=1, default=float))
     return algo, log

@@ -18,7 +18,7 @@ import optuna
 import pyarrow as pa
 
 from policies.checkpoint import load_actor
-from policies.finetune import fine_tune
+from policies.finetune import fine_tune, finished
 from roach_design.core.seeding import path_seed
 from roach_design.evaluation.evaluate import evaluate
 from roach_design.evaluation.stats import paired_difference, wilson_interval
@@ -53,7 +53,9 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
             if on_stage:
                 on_stage(f"fine-tune {j + 1}/{spec.confirm_finetune_seeds}")
             if task0.iterations > 0:
-                fine_tune(spec.base_policy_dir, conditions[0], replace(task0, seed=ft_seed), policy, sampler=sampler)
+                task = replace(task0, seed=ft_seed)
+                if not finished(policy, conditions[0], task):  # an interrupted confirmation resumes here
+                    fine_tune(spec.base_policy_dir, conditions[0], task, policy, sampler=sampler)
             else:
                 policy = spec.base_policy_dir
             if on_stage:

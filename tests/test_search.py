@@ -152,11 +152,14 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
     assert json.loads((out / "evaluation.json").read_text())["confirmed"]["trial"] == best["trial"]
 
 
-def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path) -> None:
+def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path, monkeypatch) -> None:
     """A design far from the base policy's competence needs more samples than a trial has
     (the nose anchor: +21 points after 40 x 5,000 actions); [confirm] can give them, the
-    baseline the same, and the screening's budget stays the default."""
+    baseline the same, and the screening's budget stays the default. A confirmation killed
+    after a long fine-tune resumes without redoing it, and only a fine-tune of the same
+    design and task counts as done."""
     from policies.finetune import FINETUNE_LOG
+    from search import confirm
     from search.confirm import confirm_design
 
     text = tiny_study.read_text()
@@ -169,6 +172,14 @@ def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path
     for j in range(spec.confirm_finetune_seeds):
         log = json.loads((tmp_path / "c" / f"finetune-seed-{j}" / "policy" / FINETUNE_LOG).read_text())
         assert len(log) == 3 and all(row["actions"] >= 40 for row in log)
+    real, calls = confirm.fine_tune, []
+    monkeypatch.setattr(confirm, "fine_tune", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
+    again = confirm_design(spec, spec.baseline_params(), tmp_path / "c", sampling_workers=0)
+    assert calls == [] and again["successes"] == res["successes"]  # done fine-tunes are kept, same numbers
+    longer = parse_spec(text.replace("[confirm]\n",
+                                     "[confirm]\nfinetune_iterations = 4\nfinetune_batch_actions = 40\n"))
+    confirm_design(longer, longer.baseline_params(), tmp_path / "c", sampling_workers=0)
+    assert [t.iterations for t in calls] == [4, 4]  # another budget is another fine-tune
     zero = parse_spec(text.replace("[confirm]\n", "[confirm]\nfinetune_iterations = 0\n"))
     assert confirm_design(zero, zero.baseline_params(), tmp_path / "z", sampling_workers=0)["policy"] == \
         str(zero.base_policy_dir)  # zero-shot confirmation: the base policy itself

@@ -3,12 +3,15 @@
 design gets the same budget, the same fine-tune seeds and the same fresh episodes, exactly as
 ``study confirm`` runs them (``search.confirm.confirm_design``).
 
-python docs/experiments/long_confirm.py SPEC TRIALS ITERATIONS BATCH [seeds=N] [episodes=N] [out=DIR]
+python docs/experiments/long_confirm.py SPEC TRIALS ITERATIONS BATCH [seeds=N] [episodes=N] [out=DIR] [against=DIR]
 
 TRIALS: a comma list of trials in docs/study-magnets-and-tether/confirmed_params.json (the
 committed study's confirmed designs, read from its slice plot; 0 is the baseline, always run
 first). seeds and episodes default to the spec's [confirm] (2 and 200). Prints a JSON line a
-design as it finishes, each later one paired against the baseline on the same episodes.
+design as it finishes, each later one paired against the baseline on the same episodes, and
+keeps its episodes in ``out/trial-N/confirmation.json``; ``against=DIR`` also pairs each design
+with its own result in another run's folder (the same design at another budget). A finished
+fine-tune in ``out`` is kept (the confirmation's own resume), so a re-run only re-evaluates.
 """
 
 import json
@@ -27,8 +30,8 @@ if __name__ == "__main__":
     spec_path, trials = sys.argv[1], [t for t in sys.argv[2].split(",") if t != "0"]
     iterations, batch = int(sys.argv[3]), int(sys.argv[4])
     options = dict(a.partition("=")[::2] for a in sys.argv[5:])
-    if unknown := set(options) - {"seeds", "episodes", "out"}:
-        raise SystemExit(f"unknown options {sorted(unknown)}; allowed: seeds=N, episodes=N, out=DIR")
+    if unknown := set(options) - {"seeds", "episodes", "out", "against"}:
+        raise SystemExit(f"unknown options {sorted(unknown)}; allowed: seeds=N, episodes=N, out=DIR, against=DIR")
     spec = load_spec(spec_path)
     spec = replace(spec, confirm_finetune_iterations=iterations, confirm_finetune_batch_actions=batch,
                    confirm_finetune_seeds=int(options.get("seeds", spec.confirm_finetune_seeds)),
@@ -45,10 +48,14 @@ if __name__ == "__main__":
                "finetune_seeds": spec.confirm_finetune_seeds, "episodes": res["episodes"],
                "success": res["success_rate"], "ci95": [round(x, 3) for x in res["ci95"]],
                "seconds": round(time.perf_counter() - t0)}
-        if base is None:
-            base = res
-        else:
-            p = paired_difference(res["successes"], base["successes"])
-            row |= {"minus_baseline": p["difference"], "paired_ci95": [round(x, 3) for x in p["ci95"]],
-                    "mcnemar_p": p["mcnemar_p"]}
+        (out / f"trial-{trial}" / "confirmation.json").write_text(json.dumps({**row, "successes": res["successes"]}))
+        base = base or res
+        pairs = {"minus_baseline": base} if res is not base else {}
+        if "against" in options:
+            other = json.loads((Path(options["against"]) / f"trial-{trial}" / "confirmation.json").read_text())
+            pairs["minus_against"] = other
+        for key, b in pairs.items():
+            p = paired_difference(res["successes"], b["successes"])
+            row |= {key: p["difference"], f"{key}_ci95": [round(x, 3) for x in p["ci95"]],
+                    f"{key}_mcnemar_p": p["mcnemar_p"]}
         print(json.dumps(row), flush=True)
