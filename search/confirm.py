@@ -55,7 +55,9 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
             if task0.iterations > 0:
                 task = replace(task0, seed=ft_seed)
                 if not finished(policy, conditions[0], task):  # an interrupted confirmation resumes here
-                    fine_tune(spec.base_policy_dir, conditions[0], task, policy, sampler=sampler)
+                    step = (lambda i, _, j=j: on_stage(f"fine-tune {j + 1}/{spec.confirm_finetune_seeds}, "
+                                                        f"iteration {i + 1}/{task0.iterations}")) if on_stage else None
+                    fine_tune(spec.base_policy_dir, conditions[0], task, policy, sampler=sampler, report=step)
             else:
                 policy = spec.base_policy_dir
             if on_stage:

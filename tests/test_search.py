@@ -167,7 +167,9 @@ def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path
     spec = parse_spec(text.replace("[confirm]\n", "[confirm]\nfinetune_iterations = 3\nfinetune_batch_actions = 40\n"))
     task = spec.confirm_finetune_task()
     assert task == replace(spec.finetune_task(), iterations=3, batch_actions=40)  # the rest is the trial's
-    res = confirm_design(spec, spec.baseline_params(), tmp_path / "c", sampling_workers=0)
+    stages: list[str] = []
+    res = confirm_design(spec, spec.baseline_params(), tmp_path / "c", sampling_workers=0, on_stage=stages.append)
+    assert "fine-tune 2/2, iteration 3/3" in stages and stages[-1] == "evaluate 2/2"  # a long fine-tune shows progress
     assert (res["finetune_iterations"], res["finetune_batch_actions"]) == (3, 40) and res["episodes"] == 4
     for j in range(spec.confirm_finetune_seeds):
         log = json.loads((tmp_path / "c" / f"finetune-seed-{j}" / "policy" / FINETUNE_LOG).read_text())
