@@ -69,15 +69,16 @@ class FineTuneTask:
         return env_config_for(self.scenario, self.horizon_s, base=last)
 
 
-def finished(out_dir: str | Path, design: Design, task: FineTuneTask) -> bool:
-    """Whether ``out_dir`` holds this very fine-tune, finished: the same design and task (its
-    metadata is written last, so a killed fine-tune leaves none). Lets a long confirmation
-    resume at the fine-tune it was in, not at the start of its design."""
+def finished(out_dir: str | Path, policy_dir: str | Path, design: Design, task: FineTuneTask) -> bool:
+    """Whether ``out_dir`` holds this very fine-tune, finished: from the same base policy, of
+    the same design and task (its metadata is written last, so a killed fine-tune leaves
+    none). Lets a long confirmation resume at the fine-tune it was in, not at its design's start."""
     try:
         meta = checkpoint.read_meta(out_dir)
     except UserError:
         return False
-    return meta.get("design_hash") == design.digest() and meta.get("finetune") == _task_meta(task)
+    return (meta.get("fine_tuned_from") == str(policy_dir) and meta.get("design_hash") == design.digest()
+            and meta.get("finetune") == _task_meta(task))
 
 
 def _task_meta(task: FineTuneTask) -> dict[str, Any]:

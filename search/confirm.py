@@ -54,7 +54,8 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
                 on_stage(f"fine-tune {j + 1}/{spec.confirm_finetune_seeds}")
             if task0.iterations > 0:
                 task = replace(task0, seed=ft_seed)
-                if not finished(policy, conditions[0], task):  # an interrupted confirmation resumes here
+                # an interrupted confirmation resumes at the fine-tune it was in
+                if not finished(policy, spec.base_policy_dir, conditions[0], task):
                     step = (lambda i, _, j=j: on_stage(f"fine-tune {j + 1}/{spec.confirm_finetune_seeds}, "
                                                         f"iteration {i + 1}/{task0.iterations}")) if on_stage else None
                     fine_tune(spec.base_policy_dir, conditions[0], task, policy, sampler=sampler, report=step)
