@@ -8,6 +8,7 @@ policy's normaliser frozen and its exploration noise capped.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from collections.abc import Callable
@@ -70,15 +71,20 @@ class FineTuneTask:
 
 
 def finished(out_dir: str | Path, policy_dir: str | Path, design: Design, task: FineTuneTask) -> bool:
-    """Whether ``out_dir`` holds this very fine-tune, finished: from the same base policy, of
+    """Whether ``out_dir`` holds this very fine-tune, finished: from the same base weights, of
     the same design and task (its metadata is written last, so a killed fine-tune leaves
     none). Lets a long confirmation resume at the fine-tune it was in, not at its design's start."""
     try:
         meta = checkpoint.read_meta(out_dir)
     except UserError:
         return False
-    return (meta.get("fine_tuned_from") == str(policy_dir) and meta.get("design_hash") == design.digest()
-            and meta.get("finetune") == _task_meta(task))
+    return (meta.get("base_weights_sha256") == _weights_digest(policy_dir) and
+            meta.get("design_hash") == design.digest() and meta.get("finetune") == _task_meta(task))
+
+
+def _weights_digest(policy_dir: str | Path) -> str:
+    """The base checkpoint's weights by content: a base replaced in place is another base."""
+    return hashlib.sha256((Path(policy_dir) / checkpoint.WEIGHTS).read_bytes()).hexdigest()
 
 
 def _task_meta(task: FineTuneTask) -> dict[str, Any]:
@@ -124,6 +130,7 @@ def fine_tune(policy_dir: str | Path, design: Design, task: FineTuneTask, out_di
             sampler.close()
     if out_dir:
         checkpoint.save(algo, out_dir, {"fine_tuned_from": str(policy_dir), "design": design.to_dict(),
-                                        "design_hash": design.digest(), "finetune": _task_meta(task)})
+                                        "design_hash": design.digest(), "finetune": _task_meta(task),
+                                        "base_weights_sha256": _weights_digest(policy_dir)})
         (Path(out_dir) / FINETUNE_LOG).write_text(json.dumps(log, indent=1, default=float))
     return algo, log

@@ -17,7 +17,7 @@ from optuna.distributions import FloatDistribution
 from optuna.trial import create_trial
 
 from policies import checkpoint
-from policies.trpo import TRPO
+from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.design import Design
 from roach_design.core.errors import SpecError, StudyError
 from roach_design.sim.env import ACT_DIM, OBS_DIM
@@ -182,6 +182,9 @@ def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path
                                      "[confirm]\nfinetune_iterations = 4\nfinetune_batch_actions = 40\n"))
     confirm_design(longer, longer.baseline_params(), tmp_path / "c", sampling_workers=0)
     assert [t.iterations for t in calls] == [4, 4]  # another budget is another fine-tune
+    checkpoint.save(TRPO(OBS_DIM, ACT_DIM, TRPOConfig(seed=1)), longer.base_policy_dir)  # replaced in place
+    confirm_design(longer, longer.baseline_params(), tmp_path / "c", sampling_workers=0)
+    assert len(calls) == 4  # is another base: fine-tuned again
     zero = parse_spec(text.replace("[confirm]\n", "[confirm]\nfinetune_iterations = 0\n"))
     assert confirm_design(zero, zero.baseline_params(), tmp_path / "z", sampling_workers=0)["policy"] == \
         str(zero.base_policy_dir)  # zero-shot confirmation: the base policy itself
