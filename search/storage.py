@@ -14,6 +14,7 @@ import re
 import warnings
 
 import optuna
+import sqlalchemy
 from optuna.storages import RDBStorage
 
 from roach_design.core.errors import StudyError
@@ -89,11 +90,34 @@ def make_storage(url: str, heartbeat_s: float | None = None) -> optuna.storages.
     elif url.startswith("postgresql"):
         kwargs["engine_kwargs"] = {"pool_pre_ping": True, "connect_args": {"connect_timeout": 5}}
     try:
-        return RDBStorage(url, heartbeat_interval=max(1, round(beat)), grace_period=max(2, round(3 * beat)),
-                          heartbeat_stale_trial_callback=_Retry(max_retry=MAX_RETRY), **kwargs)
+        storage = RDBStorage(url, heartbeat_interval=max(1, round(beat)), grace_period=max(2, round(3 * beat)),
+                             heartbeat_stale_trial_callback=_Retry(max_retry=MAX_RETRY), **kwargs)
     except ModuleNotFoundError as exc:
         raise StudyError("--storage", redact(url),
                           f"a storage whose driver is installed ({exc.name} is not)") from None
     except Exception as exc:  # sqlalchemy's OperationalError and friends: unreachable, refused, bad auth
         reason = str(getattr(exc, "orig", exc)).strip().splitlines()[0] if str(exc) else type(exc).__name__
         raise StudyError("--storage", redact(url), f"a reachable Optuna storage ({redact(reason)})") from None
+    if url.startswith("sqlite"):
+        _serialize_sqlite(storage.engine)
+    return storage
+
+
+def _serialize_sqlite(engine: sqlalchemy.engine.Engine) -> None:
+    """Every SQLite transaction takes the write lock when it begins (``BEGIN IMMEDIATE``).
+
+    Optuna reads a trial, then writes it (``SELECT ... FOR UPDATE``, which SQLite ignores):
+    two workers popping the enqueued baseline both saw it WAITING, both ran it, and the
+    second's tell failed with "Cannot tell a COMPLETE trial" (optuna/optuna#4002; 21 of 60
+    enqueued trials popped twice by 4 workers, measured). Locking at BEGIN makes each
+    read-then-write atomic, as PostgreSQL's row lock does; SQLAlchemy's recipe for pysqlite.
+    """
+    @sqlalchemy.event.listens_for(engine, "connect")
+    def _no_implicit_begin(dbapi_connection: object, _record: object) -> None:
+        dbapi_connection.isolation_level = None  # type: ignore[attr-defined]  # pysqlite begins nothing itself
+
+    @sqlalchemy.event.listens_for(engine, "begin")
+    def _begin_immediate(conn: sqlalchemy.engine.Connection) -> None:
+        conn.exec_driver_sql("BEGIN IMMEDIATE")
+
+    engine.dispose()  # connections opened while Optuna set the storage up reconnect with the above

@@ -245,3 +245,41 @@ def test_two_processes_never_draw_the_same_parameters(backend, request, tmp_path
     st = optuna.load_study(study_name=name, storage=make_storage(url))
     drawn = [t.params["magnets.cover_m"] for t in st.trials if not t.user_attrs.get("baseline")]
     assert len(set(drawn)) == len(drawn) == 9
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage")  # ask() outside optimize(): harmless here
+@pytest.mark.parametrize("backend", ["sqlite", "postgres"])
+def test_workers_never_pop_the_same_enqueued_trial(backend, request, tmp_path) -> None:
+    """The baseline and every retry are enqueued trials: a worker must own the one it pops.
+
+    On SQLite, Optuna's read-then-write pop let two workers run one enqueued trial
+    (optuna/optuna#4002; seen in CI as "Cannot tell a COMPLETE trial")."""
+    import threading
+
+    url = request.getfixturevalue("postgres_url") if backend == "postgres" else f"sqlite:///{tmp_path / 'q.db'}"
+    name, n, workers = f"pop-{backend}-{tmp_path.name}", 30, 4
+    study = optuna.create_study(study_name=name, storage=make_storage(url))
+    for i in range(n):
+        study.enqueue_trial({"x": float(i)})
+    popped: list[int] = []
+    errors: list[BaseException] = []
+    start = threading.Barrier(workers)
+
+    def worker() -> None:
+        try:
+            mine = optuna.load_study(study_name=name, storage=make_storage(url))
+            start.wait()
+            for _ in range(n // workers + 2):
+                trial = mine.ask({"x": optuna.distributions.FloatDistribution(0.0, 100.0)})
+                popped.append(int(trial.params["x"]) if trial.number < n else -1)
+        except BaseException as exc:  # noqa: BLE001  # reported below, in the test's thread
+            errors.append(exc)
+
+    threads = [threading.Thread(target=worker) for _ in range(workers)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=300)
+    assert not errors, errors
+    enqueued = [x for x in popped if x >= 0]
+    assert sorted(enqueued) == list(range(n)), "an enqueued trial was run by two workers, or by none"
