@@ -29,6 +29,12 @@ class TrialFailed(RuntimeError):
     """A design that cannot be built or simulated; the study records it and goes on."""
 
 
+class TrialTakenOver(RuntimeError):
+    """Another worker failed this worker's trial and retried it: its heartbeat went stale
+    while the worker was alive (a stalled machine, a network partition longer than the
+    grace period). The retry owns the design now; this worker drops its result and goes on."""
+
+
 def _outcome_columns(summary: dict[str, Any]) -> dict[str, float]:
     return {f"outcome_{k.lower().replace(' ', '_')}": v for k, v in summary["outcome_fractions"].items()}
 
@@ -51,6 +57,10 @@ class Objective:
         self.store = ResultStore(self.run_dir / "results")
         self.artifacts = FileSystemArtifactStore(str(self._mkdir(self.run_dir / "artifacts")))
         self.on_stage = on_stage or (lambda n, s: None)
+        self.calls = 0  # trials this worker started, finished or not (its share of --trials)
+        self._current: tuple[optuna.Study, int] | None = None
+        self._told: int | None = None
+        self._raised: BaseException | None = None
 
     @staticmethod
     def _mkdir(p: Path) -> Path:
@@ -58,6 +68,33 @@ class Objective:
         return p
 
     def __call__(self, trial: optuna.Trial) -> float | tuple[float, float]:
+        self.calls += 1
+        self._current, self._raised = (trial.study, trial.number), None
+        try:
+            return self._run(trial)
+        except optuna.exceptions.UpdateFinishedTrialError:  # the storage refused a write: no longer ours
+            raise TrialTakenOver(f"trial {trial.number}") from None
+        except BaseException as exc:  # this trial's own end, which Optuna tells and re-raises
+            self._raised = exc
+            raise
+
+    def told(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        """Optuna's callback after it told a trial's end: this worker finished that one itself."""
+        self._told = trial.number
+
+    def taken_over(self, exc: BaseException) -> int | None:
+        """This worker's last trial, if ``exc`` is not the trial's own error and the storage shows
+        the trial ended without this worker telling it (another worker failed it); its result
+        files are removed, so only the retry's rows stand."""
+        if self._current is None or exc is self._raised or self._told == self._current[1]:
+            return None
+        study, number = self._current
+        if not study.get_trials(deepcopy=False)[number].state.is_finished():
+            return None
+        self.store.drop_trial(number)
+        return number
+
+    def _run(self, trial: optuna.Trial) -> float | tuple[float, float]:
         spec, t0 = self.spec, time.perf_counter()
         row: dict[str, Any] = {"trial": trial.number, "worker": self.worker_id, "pruned": False}
         trial.set_user_attr("worker", self.worker_id)
@@ -131,8 +168,8 @@ class Objective:
                                                                    trial_dir)]
             for f in files:
                 upload_artifact(artifact_store=self.artifacts, file_path=str(f), study_or_trial=trial)
+            save_note(trial, trial_note(s, spec.seed, timings))  # the last write to the trial, then the rows
             self.store.write_trial(row, episodes_table(result))
-            save_note(trial, trial_note(s, spec.seed, timings))
             return (s["success_rate"], secondary) if secondary is not None else s["success_rate"]
         except optuna.TrialPruned:
             row.update(state="PRUNED", pruned=True, **timings, total_s=time.perf_counter() - t0)
@@ -141,6 +178,8 @@ class Objective:
         except TrialFailed as exc:  # the design's own fault: recorded, and the study goes on
             self._fail(trial, row, str(exc), timings, t0)
             raise
+        except optuna.exceptions.UpdateFinishedTrialError:
+            raise  # taken over by another worker (see __call__), not an error of this study
         except KeyboardInterrupt:
             trial.set_user_attr("interrupted", True)
             trial.set_user_attr("fail_reason", "interrupted (Ctrl-C); it runs once more on the next 'study run'")

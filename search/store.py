@@ -63,6 +63,11 @@ class ResultStore:
             table = pa.Table.from_arrays([trial_col, *episodes.columns], schema=EPISODE_ROWS_SCHEMA)
             _atomic_write(table, self.episodes_dir / f"part-{number:06d}.parquet")
 
+    def drop_trial(self, number: int) -> None:
+        """Remove a trial's rows: another worker retried it under a new number."""
+        for folder in (self.trials_dir, self.episodes_dir):
+            (folder / f"part-{number:06d}.parquet").unlink(missing_ok=True)
+
     def read_trials(self) -> pa.Table:
         return _read(self.trials_dir, TRIAL_SCHEMA)
 

@@ -10,6 +10,7 @@ import re
 import shutil
 import sys
 import tempfile
+import time
 import tomllib
 import zlib
 from collections.abc import Iterator
@@ -24,7 +25,7 @@ from roach_design.core.errors import StudyError, UserError
 from roach_design.core.process import die_with_parent
 from search.confirm import run_confirmation
 from search.confirm import summary as confirmation_summary
-from search.objective import Objective, TrialFailed
+from search.objective import Objective, TrialFailed, TrialTakenOver
 from search.spec import StudySpec, load_spec, parse_spec
 from search.storage import STORAGE_ENV, make_storage, redact, without_password
 
@@ -194,8 +195,25 @@ def _optimize(name: str, storage: str | None, n_trials: int, timeout: float | No
         raise StudyError("study.base_policy", spec.base_policy, exc.allowed) from None
     _requeue_interrupted(study)
     objective = Objective(spec, run_dir(name), sampling_workers, worker_id, on_stage)
-    study.optimize(objective, n_trials=n_trials, timeout=timeout, catch=(TrialFailed,),
-                   callbacks=callbacks or [], gc_after_trial=True)
+    start = time.monotonic()
+    while True:  # again after a trial another worker took over, until this worker's share is done
+        left = None if n_trials is None else n_trials - objective.calls
+        wait = None if timeout is None else timeout - (time.monotonic() - start)
+        if (left is not None and left <= 0) or (wait is not None and wait <= 0):
+            return
+        try:
+            study.optimize(objective, n_trials=left, timeout=wait, catch=(TrialFailed,),
+                           callbacks=[objective.told, *(callbacks or [])], gc_after_trial=True)
+            return
+        except (ValueError, TrialTakenOver) as exc:  # Optuna's tell: "Cannot tell a FAIL trial"
+            lost = objective.taken_over(exc)
+            if lost is None:
+                raise
+            retry = next((t.number for t in study.get_trials(deepcopy=False) if retry_of(t) == lost), None)
+            print(f"{worker_id}: trial {lost} was failed by another worker while this one ran it (its heartbeat "
+                  "went stale: this process stalled or lost the storage for longer than the grace period)"
+                  + (f" and retried as trial {retry}" if retry is not None else "")
+                  + "; this worker dropped its result and goes on", file=sys.stderr)
 
 
 def retry_of(t: optuna.trial.FrozenTrial) -> int | None:

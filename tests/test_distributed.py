@@ -128,6 +128,42 @@ def test_a_killed_worker_trial_is_failed_and_retried(backend, request, tmp_path,
     assert complete <= set(trials["trial"]) and set(episodes["trial"]) == complete
 
 
+
+@pytest.mark.parametrize("backend", ["sqlite", "postgres"])
+def test_a_stalled_worker_whose_trial_was_retried_drops_it_and_goes_on(backend, request, tmp_path, env) -> None:
+    """Alive but silent past the grace period (a stopped process, a network partition): the
+    retry owns the design; the stalled worker must neither crash the study nor write rows for it."""
+    url = request.getfixturevalue("postgres_url") if backend == "postgres" else None
+    name = f"stall-{backend}"
+    studies.create(name, _spec(tmp_path, horizon=6.0, episodes=12), storage=url)
+    url = url or studies.default_storage(name)
+    stalled = _worker(name, url, 2, env, heartbeat=1)
+    storage = make_storage(url, heartbeat_s=1)
+    deadline, running = time.time() + 300, None
+    while time.time() < deadline and running is None:
+        st = optuna.load_study(study_name=name, storage=storage)
+        running = next((t for t in st.trials if t.state == optuna.trial.TrialState.RUNNING), None)
+        time.sleep(0.2)
+    assert running is not None, "the worker never started a trial"
+    stalled.send_signal(signal.SIGSTOP)
+    try:
+        time.sleep(4.5)  # past the grace period (3 heartbeats)
+        optuna.storages.fail_stale_trials(st)  # what any other worker does before its next trial
+    finally:
+        stalled.send_signal(signal.SIGCONT)
+    _, err = stalled.communicate(timeout=600)
+    assert stalled.returncode == 0, err
+    st = optuna.load_study(study_name=name, storage=storage)
+    retry = next(t for t in st.trials if studies.retry_of(t) == running.number)
+    assert st.trials[running.number].state == optuna.trial.TrialState.FAIL
+    assert retry.state == optuna.trial.TrialState.COMPLETE and retry.params == running.params
+    assert f"trial {running.number} was failed by another worker" in err and f"retried as trial {retry.number}" in err
+    assert "Traceback" not in err
+    trials, episodes = _rows(name)
+    assert running.number not in set(trials["trial"]) | set(episodes["trial"])  # only the retry's rows stand
+    assert set(trials["trial"]) == {retry.number} == set(episodes["trial"])
+
+
 def test_unreachable_postgres_names_the_url_without_its_password(tmp_path, env) -> None:
     url = "postgresql+psycopg://roach:hunter2@127.0.0.1:1/roach"
     res = subprocess.run([sys.executable, "-m", "roach_design.cli", "study", "create", "x", "--spec",
