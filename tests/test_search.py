@@ -282,6 +282,7 @@ def test_export_best_refuses_when_the_policy_is_gone(tiny_study, tmp_path) -> No
     assert not (tmp_path / "best").exists()
 
 
+@pytest.mark.filterwarnings("ignore:PedAnovaImportanceEvaluator computes")  # the target is already low-is-better
 def test_a_pareto_studys_importance_plot_ranks_what_makes_a_design_succeed() -> None:
     """Success needs x high; failure comes from y low. Optuna's default evaluator ranks what
     reaches low target values, so handed success itself it would put y first."""
