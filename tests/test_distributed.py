@@ -64,6 +64,24 @@ def _worker(name, url, trials, env, heartbeat=None):
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def _worker_in_its_first_trial(name, backend, request, tmp_path, env, trials, wait_s=300.0):
+    """A new study and a `study worker` on it (heartbeat 1 s), returned as soon as the storage
+    shows its first trial RUNNING: (url, process, storage, that trial)."""
+    url = request.getfixturevalue("postgres_url") if backend == "postgres" else None
+    studies.create(name, _spec(tmp_path, horizon=6.0, episodes=12), storage=url)
+    url = url or studies.default_storage(name)
+    proc = _worker(name, url, trials, env, heartbeat=1)
+    storage = make_storage(url, heartbeat_s=1)
+    deadline = time.time() + wait_s
+    while time.time() < deadline:
+        st = optuna.load_study(study_name=name, storage=storage)
+        running = next((t for t in st.trials if t.state == optuna.trial.TrialState.RUNNING), None)
+        if running is not None:
+            return url, proc, storage, running
+        time.sleep(0.2)
+    raise AssertionError("the worker never started a trial")
+
+
 def _rows(name):
     root = studies.run_dir(name) / "results"
     return pd.read_parquet(root / "trials"), (pd.read_parquet(root / "episodes") if (root / "episodes").exists()
@@ -88,19 +106,8 @@ def test_two_workers_share_one_postgres_study(postgres_url, tmp_path, env) -> No
 
 @pytest.mark.parametrize("backend", ["postgres", "sqlite"])
 def test_a_killed_worker_trial_is_failed_and_retried(backend, request, tmp_path, env) -> None:
-    url = request.getfixturevalue("postgres_url") if backend == "postgres" else None
     name = f"kill-{backend}"
-    studies.create(name, _spec(tmp_path, horizon=6.0, episodes=12), storage=url)
-    url = url or studies.default_storage(name)
-    victim = _worker(name, url, 5, env, heartbeat=1)
-    storage = make_storage(url, heartbeat_s=1)
-    deadline = time.time() + 300
-    running = None
-    while time.time() < deadline and running is None:
-        st = optuna.load_study(study_name=name, storage=storage)
-        running = next((t for t in st.trials if t.state == optuna.trial.TrialState.RUNNING), None)
-        time.sleep(0.3)
-    assert running is not None, "the worker never started a trial"
+    url, victim, storage, running = _worker_in_its_first_trial(name, backend, request, tmp_path, env, 5)
     victim.send_signal(signal.SIGKILL)  # a lost machine: no chance to clean up
     victim.wait(timeout=30)
     time.sleep(4)  # past the grace period (3 heartbeats)
@@ -133,22 +140,12 @@ def test_a_killed_worker_trial_is_failed_and_retried(backend, request, tmp_path,
 def test_a_stalled_worker_whose_trial_was_retried_drops_it_and_goes_on(backend, request, tmp_path, env) -> None:
     """Alive but silent past the grace period (a stopped process, a network partition): the
     retry owns the design; the stalled worker must neither crash the study nor write rows for it."""
-    url = request.getfixturevalue("postgres_url") if backend == "postgres" else None
     name = f"stall-{backend}"
-    studies.create(name, _spec(tmp_path, horizon=6.0, episodes=12), storage=url)
-    url = url or studies.default_storage(name)
-    stalled = _worker(name, url, 2, env, heartbeat=1)
-    storage = make_storage(url, heartbeat_s=1)
-    deadline, running = time.time() + 300, None
-    while time.time() < deadline and running is None:
-        st = optuna.load_study(study_name=name, storage=storage)
-        running = next((t for t in st.trials if t.state == optuna.trial.TrialState.RUNNING), None)
-        time.sleep(0.2)
-    assert running is not None, "the worker never started a trial"
+    url, stalled, storage, running = _worker_in_its_first_trial(name, backend, request, tmp_path, env, 2)
     stalled.send_signal(signal.SIGSTOP)
     try:
         time.sleep(4.5)  # past the grace period (3 heartbeats)
-        optuna.storages.fail_stale_trials(st)  # what any other worker does before its next trial
+        optuna.storages.fail_stale_trials(optuna.load_study(study_name=name, storage=storage))  # as other workers do
     finally:
         stalled.send_signal(signal.SIGCONT)
     _, err = stalled.communicate(timeout=600)
