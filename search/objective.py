@@ -58,9 +58,9 @@ class Objective:
         self.artifacts = FileSystemArtifactStore(str(self._mkdir(self.run_dir / "artifacts")))
         self.on_stage = on_stage or (lambda n, s: None)
         self.calls = 0  # trials this worker started, finished or not (its share of --trials)
-        self._current: tuple[optuna.Study, int] | None = None
-        self._told: int | None = None
-        self._raised: BaseException | None = None
+        self._current: int | None = None  # the trial this worker runs or ran last
+        self._told: int | None = None  # the last trial Optuna told for this worker
+        self._raised: BaseException | None = None  # the error the current trial ended with
 
     @staticmethod
     def _mkdir(p: Path) -> Path:
@@ -69,7 +69,7 @@ class Objective:
 
     def __call__(self, trial: optuna.Trial) -> float | tuple[float, float]:
         self.calls += 1
-        self._current, self._raised = (trial.study, trial.number), None
+        self._current, self._raised = trial.number, None
         try:
             return self._run(trial)
         except optuna.exceptions.UpdateFinishedTrialError:  # the storage refused a write: no longer ours
@@ -82,13 +82,13 @@ class Objective:
         """Optuna's callback after it told a trial's end: this worker finished that one itself."""
         self._told = trial.number
 
-    def taken_over(self, exc: BaseException) -> int | None:
+    def taken_over(self, study: optuna.Study, exc: BaseException) -> int | None:
         """This worker's last trial, if ``exc`` is not the trial's own error and the storage shows
         the trial ended without this worker telling it (another worker failed it); its result
         files are removed, so only the retry's rows stand."""
-        if self._current is None or exc is self._raised or self._told == self._current[1]:
+        number = self._current
+        if number is None or exc is self._raised or self._told == number:
             return None
-        study, number = self._current
         if not study.get_trials(deepcopy=False)[number].state.is_finished():
             return None
         self.store.drop_trial(number)

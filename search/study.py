@@ -206,7 +206,7 @@ def _optimize(name: str, storage: str | None, n_trials: int, timeout: float | No
                            callbacks=[objective.told, *(callbacks or [])], gc_after_trial=True)
             return
         except (ValueError, TrialTakenOver) as exc:  # Optuna's tell: "Cannot tell a FAIL trial"
-            lost = objective.taken_over(exc)
+            lost = objective.taken_over(study, exc)
             if lost is None:
                 raise
             retry = next((t.number for t in study.get_trials(deepcopy=False) if retry_of(t) == lost), None)

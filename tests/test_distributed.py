@@ -135,7 +135,6 @@ def test_a_killed_worker_trial_is_failed_and_retried(backend, request, tmp_path,
     assert complete <= set(trials["trial"]) and set(episodes["trial"]) == complete
 
 
-
 @pytest.mark.parametrize("backend", ["sqlite", "postgres"])
 def test_a_stalled_worker_whose_trial_was_retried_drops_it_and_goes_on(backend, request, tmp_path, env) -> None:
     """Alive but silent past the grace period (a stopped process, a network partition): the

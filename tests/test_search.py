@@ -261,7 +261,6 @@ def test_an_error_that_is_not_the_designs_stops_the_study_with_its_reason(tiny_s
     assert len(st.get_trials(states=(optuna.trial.TrialState.WAITING,))) == 0
 
 
-
 def test_an_error_after_a_trial_was_told_is_not_mistaken_for_a_take_over(tiny_study) -> None:
     """A ValueError raised once Optuna has told a trial (here by a progress callback) is this
     process's own: it propagates, and the told trial keeps its rows and its state."""
@@ -280,6 +279,7 @@ def test_an_error_after_a_trial_was_told_is_not_mistaken_for_a_take_over(tiny_st
     assert [t.state for t in st.trials] == [optuna.trial.TrialState.COMPLETE]  # the baseline, told, then the error
     trials = ds.dataset(studies.run_dir("told") / "results" / "trials", format="parquet").to_table().to_pandas()
     assert list(trials["trial"]) == [0]  # its rows stand
+
 
 def test_a_truncated_base_policy_stops_run_before_any_trial(tiny_study, tmp_path) -> None:
     studies.create("trunc", tiny_study)
