@@ -66,7 +66,8 @@ def _worker(name, url, trials, env, heartbeat=None):
 
 def _worker_in_its_first_trial(name, backend, request, tmp_path, env, trials, wait_s=300.0):
     """A new study and a `study worker` on it (heartbeat 1 s), returned as soon as the storage
-    shows its first trial RUNNING: (url, process, storage, that trial)."""
+    shows its first trial RUNNING with its parameters drawn (a trial is RUNNING from Optuna's
+    ask, a moment before the objective suggests them): (url, process, storage, that trial)."""
     url = request.getfixturevalue("postgres_url") if backend == "postgres" else None
     studies.create(name, _spec(tmp_path, horizon=6.0, episodes=12), storage=url)
     url = url or studies.default_storage(name)
@@ -75,7 +76,7 @@ def _worker_in_its_first_trial(name, backend, request, tmp_path, env, trials, wa
     deadline = time.time() + wait_s
     while time.time() < deadline:
         st = optuna.load_study(study_name=name, storage=storage)
-        running = next((t for t in st.trials if t.state == optuna.trial.TrialState.RUNNING), None)
+        running = next((t for t in st.trials if t.state == optuna.trial.TrialState.RUNNING and t.params), None)
         if running is not None:
             return url, proc, storage, running
         time.sleep(0.2)
