@@ -35,6 +35,25 @@ class TrialTakenOver(RuntimeError):
     grace period). The retry owns the design now; this worker drops its result and goes on."""
 
 
+class _TrialArtifacts:
+    """The study's artifact store, remembering the files written but not yet recorded on a
+    trial: Optuna writes an artifact's file before it records it, so a trial taken over
+    between the two would leave a file that no trial names."""
+
+    def __init__(self, root: Path) -> None:
+        self.store, self.unrecorded = FileSystemArtifactStore(str(root)), set[str]()
+
+    def upload(self, trial: optuna.Trial, path: Path) -> None:
+        self.unrecorded.discard(upload_artifact(artifact_store=self, file_path=str(path), study_or_trial=trial))
+
+    def write(self, artifact_id: str, content_body: Any) -> None:
+        self.unrecorded.add(artifact_id)
+        self.store.write(artifact_id, content_body)
+
+    def remove(self, artifact_id: str) -> None:
+        self.store.remove(artifact_id)
+
+
 def _outcome_columns(summary: dict[str, Any]) -> dict[str, float]:
     return {f"outcome_{k.lower().replace(' ', '_')}": v for k, v in summary["outcome_fractions"].items()}
 
@@ -55,7 +74,7 @@ class Objective:
         self.spec, self.run_dir = spec, Path(run_dir)
         self.sampling_workers, self.worker_id = sampling_workers, worker_id
         self.store = ResultStore(self.run_dir / "results")
-        self.artifacts = FileSystemArtifactStore(str(self._mkdir(self.run_dir / "artifacts")))
+        self.artifacts = _TrialArtifacts(self._mkdir(self.run_dir / "artifacts"))
         self.on_stage = on_stage or (lambda n, s: None)
         self.calls = 0  # trials this worker started, finished or not (its share of --trials)
         self._current: int | None = None  # the trial this worker runs or ran last
@@ -70,6 +89,7 @@ class Objective:
     def __call__(self, trial: optuna.Trial) -> float | tuple[float, float]:
         self.calls += 1
         self._current, self._raised = trial.number, None
+        self.artifacts.unrecorded.clear()
         try:
             return self._run(trial)
         except optuna.exceptions.UpdateFinishedTrialError:  # the storage refused a write: no longer ours
@@ -84,14 +104,17 @@ class Objective:
 
     def taken_over(self, study: optuna.Study, exc: BaseException) -> int | None:
         """This worker's last trial, if ``exc`` is not the trial's own error and the storage shows
-        the trial ended without this worker telling it (another worker failed it); its result
-        files are removed, so only the retry's rows stand."""
+        the trial ended without this worker telling it (another worker failed it); its rows are
+        removed, so only the retry's stand, and so is any file it wrote that the trial does not
+        name (the artifacts recorded before the take-over stay with the failed trial)."""
         number = self._current
         if number is None or exc is self._raised or self._told == number:
             return None
         if not study.get_trials(deepcopy=False)[number].state.is_finished():
             return None
         self.store.drop_trial(number)
+        while self.artifacts.unrecorded:
+            self.artifacts.remove(self.artifacts.unrecorded.pop())
         return number
 
     def _run(self, trial: optuna.Trial) -> float | tuple[float, float]:
@@ -167,7 +190,7 @@ class Objective:
                      policy_dir / "checkpoint.json", *self._pictures(trial, design, actor, s["success_rate"],
                                                                    trial_dir)]
             for f in files:
-                upload_artifact(artifact_store=self.artifacts, file_path=str(f), study_or_trial=trial)
+                self.artifacts.upload(trial, f)
             save_note(trial, trial_note(s, spec.seed, timings))  # the last write to the trial, then the rows
             self.store.write_trial(row, episodes_table(result))
             return (s["success_rate"], secondary) if secondary is not None else s["success_rate"]

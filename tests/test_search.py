@@ -281,6 +281,35 @@ def test_an_error_after_a_trial_was_told_is_not_mistaken_for_a_take_over(tiny_st
     assert list(trials["trial"]) == [0]  # its rows stand
 
 
+def test_a_trial_taken_over_between_an_artifacts_file_and_its_record_leaves_no_stray_file(
+        tiny_study, monkeypatch) -> None:
+    """Optuna writes an artifact's file, then records it on the trial; another worker fails
+    the trial in between (its heartbeat went stale): the file no trial names is removed, the
+    ones recorded before stay with the failed trial, and the worker goes on."""
+    from search import objective
+
+    studies.create("taken", tiny_study)
+    calls = []
+
+    def upload_late(*, artifact_store, file_path, study_or_trial):
+        calls.append(file_path)
+        if len(calls) == 2:  # the other worker's fail_stale_trials, while this one uploads
+            study_or_trial.storage.set_trial_state_values(study_or_trial._trial_id, optuna.trial.TrialState.FAIL)
+        return optuna.artifacts.upload_artifact(artifact_store=artifact_store, file_path=file_path,
+                                                study_or_trial=study_or_trial)
+
+    monkeypatch.setattr(objective, "upload_artifact", upload_late)
+    st = studies.run("taken", 2, sampling_workers=0)
+    assert [t.state for t in st.trials][0] == optuna.trial.TrialState.FAIL
+    assert optuna.trial.TrialState.COMPLETE in [t.state for t in st.trials[1:]]  # the worker went on
+    named = {m.artifact_id for t in st.trials for m in optuna.artifacts.get_all_artifact_meta(t, storage=st._storage)}
+    on_disk = {p.name for p in (studies.run_dir("taken") / "artifacts").iterdir()}
+    assert len(optuna.artifacts.get_all_artifact_meta(st.trials[0], storage=st._storage)) == 1  # recorded first
+    assert on_disk == named
+    trials = ds.dataset(studies.run_dir("taken") / "results" / "trials", format="parquet").to_table().to_pandas()
+    assert 0 not in set(trials["trial"])  # its rows were dropped
+
+
 def test_a_truncated_base_policy_stops_run_before_any_trial(tiny_study, tmp_path) -> None:
     studies.create("trunc", tiny_study)
     w = tmp_path / "base" / "weights.npz"
