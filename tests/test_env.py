@@ -93,6 +93,25 @@ def test_workers_give_the_same_episodes_as_one_process() -> None:
         assert a.seed == b.seed and np.array_equal(a.obs, b.obs) and np.array_equal(a.rewards, b.rewards)
 
 
+def test_a_sampling_worker_that_dies_is_an_error_that_says_so_not_a_hang(tmp_path) -> None:
+    """Killed mid-run (out of memory), or dead at its start (a script without a main guard,
+    whose workers re-run it): the parent raises at once, naming the worker and its exit code."""
+    import os
+    import signal
+
+    config = EnvConfig(start="II", horizon_actions=5)
+    with Sampler(Design(), config, n_workers=2) as sampler:
+        assert len(sampler.episodes(ScriptedClimber(), [1, 2])) == 2
+        os.kill(sampler._procs[1].pid, signal.SIGKILL)
+        with pytest.raises(RuntimeError, match=r"sampling worker 1 \(pid \d+\) exited with code -9"):
+            sampler.episodes(ScriptedClimber(), [1, 2])
+    script = tmp_path / "no_guard.py"
+    script.write_text("from roach_design.core.design import Design\nfrom roach_design.sim.sampling import Sampler\n"
+                      "Sampler(Design(), n_workers=2).close()\n")
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert res.returncode == 1 and "exited with code 1" in res.stderr and "__main__" in res.stderr
+
+
 def test_mixed_starts_are_drawn_by_their_weights() -> None:
     """Training can draw the pitched-up starts, where climbs fail, more often than the walk to them."""
     def starts(weights: tuple[float, ...]) -> list[str]:

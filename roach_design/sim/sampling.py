@@ -132,10 +132,10 @@ class _Handler:
         raise ValueError(f"unknown command {kind!r}")
 
 
-def _worker(conn, design: Design, config: EnvConfig, model: mujoco.MjModel) -> None:
+def _worker(conn, design: Design, config: EnvConfig) -> None:
     die_with_parent()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    handler = _Handler(design, config, model)
+    handler = _Handler(design, config, conn.recv())  # the compiled model, sent once this process is up
     while True:
         msg = conn.recv()
         if msg[0] == "close":
@@ -199,11 +199,20 @@ class Sampler:
         self._conns, self._procs = [], []
         for _ in range(0 if self._local else self.n_workers):
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker, args=(child, design, self.config, model), daemon=True)
+            # only small arguments at the start: Python (3.11) writes them to a pipe whose other
+            # end it keeps open until the write ends, so a child that died before reading a
+            # large one (the 280 kB model) would hang this process for ever
+            proc = ctx.Process(target=_worker, args=(child, design, self.config), daemon=True)
             proc.start()
             child.close()
             self._conns.append(parent)
             self._procs.append(proc)
+        try:
+            for i, conn in enumerate(self._conns):
+                self._send(i, conn, model)
+        except BaseException:
+            self.close()
+            raise
 
     def model_for(self, design: Design) -> mujoco.MjModel:
         """Each design is compiled once, here; workers get the compiled model."""
@@ -227,9 +236,9 @@ class Sampler:
         n = len(self._conns)
         for start in range(0, len(messages), n):
             batch = messages[start:start + n]
-            for conn, msg in zip(self._conns, batch, strict=False):
-                conn.send(msg)
-            replies += [conn.recv() for conn, _ in zip(self._conns, batch, strict=False)]  # drain every pipe
+            for i, (conn, msg) in enumerate(zip(self._conns, batch, strict=False)):
+                self._send(i, conn, msg)
+            replies += [self._recv(i, conn) for i, (conn, _) in enumerate(zip(self._conns, batch, strict=False))]
         for status, payload in replies:
             if status == "user_error":
                 raise payload
@@ -237,6 +246,27 @@ class Sampler:
                 raise RuntimeError(f"sampling worker failed: {payload}")
         results = [payload for _, payload in replies]
         return results
+
+    def _send(self, i: int, conn: Any, msg: Any) -> None:
+        try:
+            conn.send(msg)
+        except OSError:  # BrokenPipeError, ConnectionResetError: the worker is gone
+            raise self._died(i) from None
+
+    def _recv(self, i: int, conn: Any) -> Any:  # every pipe is drained, so the next round starts clean
+        try:
+            return conn.recv()
+        except (EOFError, OSError):
+            raise self._died(i) from None
+
+    def _died(self, i: int) -> RuntimeError:
+        """A worker that exited under us: say how, not a bare EOFError (or a hang)."""
+        proc = self._procs[i]
+        proc.join(timeout=5)
+        return RuntimeError(
+            f"sampling worker {i} (pid {proc.pid}) exited with code {proc.exitcode}: its own error, if it printed "
+            "one, is above (-9: killed, e.g. out of memory; a script that starts a Sampler, an evaluation or "
+            "a study needs its code under `if __name__ == '__main__':`, as Python's multiprocessing asks)")
 
     def collect(self, actor: Actor, n_actions: int, seed: int, iteration: int = 0) -> list[Path]:
         """Whole paths, at least ``n_actions`` actions in all, in ``BATCH_SHARDS`` shards.
