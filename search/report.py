@@ -3,6 +3,7 @@ parameter with its interval, and the best design's pictures, on one Markdown pag
 
 from __future__ import annotations
 
+import io
 import shutil
 import warnings
 from collections.abc import Callable
@@ -13,6 +14,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import optuna  # noqa: E402
 import pandas as pd  # noqa: E402
 
@@ -30,6 +32,31 @@ def _save_mpl(ax_or_fig: Any, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+    return path
+
+
+def _slice_png(study: optuna.Study, path: Path, **kw: Any) -> Path:
+    """Optuna's slice plot at most three parameters a row, the rows stacked in one picture: in
+    its single row, ten searched fields squeeze into panels whose labels overlap, with the
+    colour bar drawn over the last one."""
+    import optuna.visualization.matplotlib as vm
+
+    params = sorted({p for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE for p in t.params})
+    rows = []
+    for i, chunk in enumerate(np.array_split(np.array(params, dtype=object), -(-len(params) // 3) or 1)):
+        axes = np.atleast_1d(vm.plot_slice(study, params=list(chunk), **kw))
+        fig = axes.flat[0].figure
+        fig.set_size_inches(3.4 * len(chunk) + 1.5, 3.6)
+        if i:  # one title, over the first row
+            fig.suptitle("")
+            axes.flat[0].set_title("")
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+        plt.close(fig)
+        rows.append(plt.imread(io.BytesIO(buf.getvalue())))
+    width = max(r.shape[1] for r in rows)
+    plt.imsave(path, np.vstack([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=1.0)
+                                for r in rows]))
     return path
 
 
@@ -71,7 +98,8 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
             # importance_target has already made the maximized success a low-is-better target
             warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator computes")
             try:
-                files[f"{key}_png"] = _save_mpl(mpl_fn(study, **kw), out / f"{key}.png")
+                files[f"{key}_png"] = (_slice_png(study, out / "slice.png", **kw) if key == "slice"
+                                       else _save_mpl(mpl_fn(study, **kw), out / f"{key}.png"))
                 html_fn(study, **kw).write_html(str(out / f"{key}.html"), include_plotlyjs="cdn")
                 files[f"{key}_html"] = out / f"{key}.html"
             except (ValueError, RuntimeError) as exc:

@@ -99,3 +99,18 @@ episodes = 2
     assert "pareto.png" in index and "success_vs_params.png" in index
     assert "confirmed zero-shot" in index  # its [budget] fine-tunes 0 iterations, and says so
     assert index.index("Result (confirmed") < index.index("pareto.png")  # the result comes first
+
+
+def test_the_slice_picture_puts_at_most_three_parameters_a_row(tmp_path) -> None:
+    """Optuna draws one row: ten searched fields gave panels too narrow for their labels."""
+    import matplotlib.pyplot as plt
+
+    from search.report import _slice_png
+
+    def picture(n: int):
+        study = optuna.create_study(direction="maximize", sampler=optuna.samplers.RandomSampler(0))
+        study.optimize(lambda t: sum(t.suggest_float(f"field_{i}_m", 0, 1) for i in range(n)) / n, n_trials=6)
+        return plt.imread(_slice_png(study, tmp_path / f"slice{n}.png", target_name="success rate")).shape
+
+    (h3, w3, _), (h7, w7, _) = picture(3), picture(7)
+    assert 2.7 < h7 / h3 < 3.1 and w7 < 1.05 * w3  # 3 + 2 + 2: three rows, none wider than a row of three
