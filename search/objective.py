@@ -81,6 +81,9 @@ class Objective:
         self._told: int | None = None  # the last trial Optuna told for this worker
         self._raised: BaseException | None = None  # the error the current trial ended with
 
+    def _trial_dir(self, number: int) -> Path:
+        return self.run_dir / "trials" / f"{number:06d}"
+
     @staticmethod
     def _mkdir(p: Path) -> Path:
         p.mkdir(parents=True, exist_ok=True)
@@ -104,15 +107,16 @@ class Objective:
 
     def taken_over(self, study: optuna.Study, exc: BaseException) -> int | None:
         """This worker's last trial, if ``exc`` is not the trial's own error and the storage shows
-        the trial ended without this worker telling it (another worker failed it); its rows are
-        removed, so only the retry's stand, and so is any file it wrote that the trial does not
-        name (the artifacts recorded before the take-over stay with the failed trial)."""
+        the trial ended without this worker telling it (another worker failed it); its rows and
+        its working folder are removed, so only the retry's stand, and so is any artifact file it
+        wrote that the trial does not name (those recorded before the take-over stay with it)."""
         number = self._current
         if number is None or exc is self._raised or self._told == number:
             return None
         if not study.get_trials(deepcopy=False)[number].state.is_finished():
             return None
         self.store.drop_trial(number)
+        shutil.rmtree(self._trial_dir(number), ignore_errors=True)
         while self.artifacts.unrecorded:
             self.artifacts.remove(self.artifacts.unrecorded.pop())
         return number
@@ -121,7 +125,7 @@ class Objective:
         spec, t0 = self.spec, time.perf_counter()
         row: dict[str, Any] = {"trial": trial.number, "worker": self.worker_id, "pruned": False}
         trial.set_user_attr("worker", self.worker_id)
-        trial_dir = self._mkdir(self.run_dir / "trials" / f"{trial.number:06d}")
+        trial_dir = self._mkdir(self._trial_dir(trial.number))
         timings = {"build_s": 0.0, "finetune_s": 0.0, "eval_s": 0.0}
         values = {p.path: p.suggest(trial) for p in spec.space if not p.fixed}
         trial.set_user_attr("baseline", bool(trial.user_attrs.get("baseline", False)))

@@ -159,6 +159,7 @@ def test_a_stalled_worker_whose_trial_was_retried_drops_it_and_goes_on(backend, 
     trials, episodes = _rows(name)
     assert running.number not in set(trials["trial"]) | set(episodes["trial"])  # only the retry's rows stand
     assert set(trials["trial"]) == {retry.number} == set(episodes["trial"])
+    assert not (studies.run_dir(name) / "trials" / f"{running.number:06d}").exists()
 
 
 def test_unreachable_postgres_names_the_url_without_its_password(tmp_path, env) -> None:

@@ -306,6 +306,7 @@ def test_a_trial_taken_over_between_an_artifacts_file_and_its_record_leaves_no_s
     on_disk = {p.name for p in (studies.run_dir("taken") / "artifacts").iterdir()}
     assert len(optuna.artifacts.get_all_artifact_meta(st.trials[0], storage=st._storage)) == 1  # recorded first
     assert on_disk == named
+    assert not (studies.run_dir("taken") / "trials" / "000000").exists()  # nor its working folder
     trials = ds.dataset(studies.run_dir("taken") / "results" / "trials", format="parquet").to_table().to_pandas()
     assert 0 not in set(trials["trial"])  # its rows were dropped
 
