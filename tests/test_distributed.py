@@ -116,7 +116,8 @@ def test_a_killed_worker_trial_is_failed_and_retried(backend, request, tmp_path,
     # and the run after that does not retry it again
     for trials in (2, 1):
         rescuer = subprocess.run([sys.executable, "-m", "roach_design.cli", "study", "run", name, "--trials",
-                                  str(trials), "--storage", url], env={**env, "ROACH_DESIGN_HEARTBEAT_S": "1"},
+                                  str(trials), "--storage", url, "--no-confirm"],
+                                 env={**env, "ROACH_DESIGN_HEARTBEAT_S": "1"},
                                  capture_output=True, text=True, timeout=600)
         assert rescuer.returncode == 0, rescuer.stderr
     st = optuna.load_study(study_name=name, storage=storage)
