@@ -201,7 +201,7 @@ class Sampler:
             parent, child = ctx.Pipe()
             # only small arguments at the start: Python (3.11) writes them to a pipe whose other
             # end it keeps open until the write ends, so a child that died before reading a
-            # large one (the 280 kB model) would hang this process for ever
+            # large one (the 280 kB model) would hang this process for ever (python/cpython#118981)
             proc = ctx.Process(target=_worker, args=(child, design, self.config), daemon=True)
             proc.start()
             child.close()
