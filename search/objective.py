@@ -35,6 +35,11 @@ class TrialTakenOver(RuntimeError):
     grace period). The retry owns the design now; this worker drops its result and goes on."""
 
 
+def trial_dir(run_dir: Path, number: int) -> Path:
+    """A trial's working folder in a study's run folder (design, policy, pictures)."""
+    return run_dir / "trials" / f"{number:06d}"
+
+
 class _TrialArtifacts:
     """The study's artifact store, remembering the files written but not yet recorded on a
     trial: Optuna writes an artifact's file before it records it, so a trial taken over
@@ -50,8 +55,9 @@ class _TrialArtifacts:
         self.unrecorded.add(artifact_id)
         self.store.write(artifact_id, content_body)
 
-    def remove(self, artifact_id: str) -> None:
-        self.store.remove(artifact_id)
+    def remove_unrecorded(self) -> None:
+        while self.unrecorded:
+            self.store.remove(self.unrecorded.pop())
 
 
 def _outcome_columns(summary: dict[str, Any]) -> dict[str, float]:
@@ -81,9 +87,6 @@ class Objective:
         self._told: int | None = None  # the last trial Optuna told for this worker
         self._raised: BaseException | None = None  # the error the current trial ended with
 
-    def _trial_dir(self, number: int) -> Path:
-        return self.run_dir / "trials" / f"{number:06d}"
-
     @staticmethod
     def _mkdir(p: Path) -> Path:
         p.mkdir(parents=True, exist_ok=True)
@@ -92,7 +95,6 @@ class Objective:
     def __call__(self, trial: optuna.Trial) -> float | tuple[float, float]:
         self.calls += 1
         self._current, self._raised = trial.number, None
-        self.artifacts.unrecorded.clear()
         try:
             return self._run(trial)
         except optuna.exceptions.UpdateFinishedTrialError:  # the storage refused a write: no longer ours
@@ -116,16 +118,15 @@ class Objective:
         if not study.get_trials(deepcopy=False)[number].state.is_finished():
             return None
         self.store.drop_trial(number)
-        shutil.rmtree(self._trial_dir(number), ignore_errors=True)
-        while self.artifacts.unrecorded:
-            self.artifacts.remove(self.artifacts.unrecorded.pop())
+        shutil.rmtree(trial_dir(self.run_dir, number), ignore_errors=True)
+        self.artifacts.remove_unrecorded()
         return number
 
     def _run(self, trial: optuna.Trial) -> float | tuple[float, float]:
         spec, t0 = self.spec, time.perf_counter()
         row: dict[str, Any] = {"trial": trial.number, "worker": self.worker_id, "pruned": False}
         trial.set_user_attr("worker", self.worker_id)
-        trial_dir = self._mkdir(self._trial_dir(trial.number))
+        folder = self._mkdir(trial_dir(self.run_dir, trial.number))
         timings = {"build_s": 0.0, "finetune_s": 0.0, "eval_s": 0.0}
         values = {p.path: p.suggest(trial) for p in spec.space if not p.fixed}
         trial.set_user_attr("baseline", bool(trial.user_attrs.get("baseline", False)))
@@ -137,7 +138,7 @@ class Objective:
             try:
                 design = spec.design(values)
                 conditions = spec.conditions(design)
-                paths = export_design(conditions[0], trial_dir / "design")
+                paths = export_design(conditions[0], folder / "design")
             except DesignError as exc:
                 raise TrialFailed(f"design refused: {exc}") from None
             except Exception as exc:  # a model that MuJoCo will not compile
@@ -149,7 +150,7 @@ class Objective:
             self.on_stage(trial.number, "fine-tune")
             t1 = time.perf_counter()
             task = spec.finetune_task()
-            policy_dir = trial_dir / "policy"
+            policy_dir = folder / "policy"
             # one worker pool for the fine-tune and the evaluation, each condition compiled once
             with Sampler(conditions[0], task.env_config(), n_workers=self.sampling_workers,
                          conditions=conditions) as sampler:
@@ -192,7 +193,7 @@ class Objective:
                 trial.set_user_attr(key, value)
             files = [paths["scene"], paths["build_sheet"], paths["design"], policy_dir / "weights.npz",
                      policy_dir / "checkpoint.json", *self._pictures(trial, design, actor, s["success_rate"],
-                                                                   trial_dir)]
+                                                                   folder)]
             for f in files:
                 self.artifacts.upload(trial, f)
             save_note(trial, trial_note(s, spec.seed, timings))  # the last write to the trial, then the rows
@@ -228,7 +229,7 @@ class Objective:
         except OSError:  # the disk is why it failed: the reason is in Optuna
             pass
 
-    def _pictures(self, trial: optuna.Trial, design: Any, actor: Any, value: float, trial_dir: Path) -> list[Path]:
+    def _pictures(self, trial: optuna.Trial, design: Any, actor: Any, value: float, folder: Path) -> list[Path]:
         """A still of every design and, for a new best, a short video; never fails a trial."""
         # lazy: OpenGL (EGL/OSMesa) is loaded only when a trial draws its pictures
         from roach_design.evaluation.render import render_design_png, render_episode
@@ -236,13 +237,13 @@ class Objective:
         out: list[Path] = []
         shown = self.spec.conditions(design)[0]
         try:
-            out.append(render_design_png(shown, trial_dir / "design.png"))
+            out.append(render_design_png(shown, folder / "design.png"))
             try:
                 best = trial.study.best_value if len(self.spec.directions) == 1 else None
             except ValueError:  # no completed trial yet
                 best = float("-inf")
             if best is not None and value > best:  # a new best (the first completed trial included)
-                video = trial_dir / "climb.mp4"
+                video = folder / "climb.mp4"
                 render_episode(shown, actor, env_config_for(self.spec.scenario, self.spec.horizon_s),
                                self.spec.seed, video, 480, 272, max_frames=120)
                 out.append(video)

@@ -20,6 +20,7 @@ import pandas as pd  # noqa: E402
 
 from roach_design.evaluation.stats import verdict as paired_verdict  # noqa: E402
 from search import study as studies  # noqa: E402
+from search.objective import trial_dir  # noqa: E402
 from search.spec import secondary_value  # noqa: E402
 from search.store import ResultStore  # noqa: E402
 
@@ -33,6 +34,11 @@ def _save_mpl(ax_or_fig: Any, path: Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def _png(plot: Callable[..., Any]) -> Callable[..., Path]:
+    """An Optuna matplotlib plot as a writer of its PNG: ``(study, path, **kw) -> path``."""
+    return lambda study, path, **kw: _save_mpl(plot(study, **kw), path)
 
 
 def _slice_png(study: optuna.Study, path: Path, **kw: Any) -> Path:
@@ -53,7 +59,8 @@ def _slice_png(study: optuna.Study, path: Path, **kw: Any) -> Path:
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
         plt.close(fig)
-        rows.append(plt.imread(io.BytesIO(buf.getvalue())))
+        buf.seek(0)
+        rows.append(plt.imread(buf))
     width = max(r.shape[1] for r in rows)
     plt.imsave(path, np.vstack([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=1.0)
                                 for r in rows]))
@@ -83,14 +90,14 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     target = (lambda t: t.values[0]) if len(spec.directions) > 1 else None
     target_name = "success rate"
-    plots = {"history": (vm.plot_optimization_history, vis.plot_optimization_history),
-             "slice": (vm.plot_slice, vis.plot_slice)}
+    plots = {"history": (_png(vm.plot_optimization_history), vis.plot_optimization_history),
+             "slice": (_slice_png, vis.plot_slice)}
     if len(complete) >= 2:
-        plots["importances"] = (vm.plot_param_importances, vis.plot_param_importances)
+        plots["importances"] = (_png(vm.plot_param_importances), vis.plot_param_importances)
     if len(spec.directions) > 1:
-        plots["pareto"] = (vm.plot_pareto_front, vis.plot_pareto_front)
+        plots["pareto"] = (_png(vm.plot_pareto_front), vis.plot_pareto_front)
     notes = []
-    for key, (mpl_fn, html_fn) in plots.items():
+    for key, (png_fn, html_fn) in plots.items():
         kw = {} if key == "pareto" else {"target": target, "target_name": target_name}
         if key == "importances":
             kw["target"] = importance_target(spec.directions)
@@ -98,8 +105,7 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
             # importance_target has already made the maximized success a low-is-better target
             warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator computes")
             try:
-                files[f"{key}_png"] = (_slice_png(study, out / "slice.png", **kw) if key == "slice"
-                                       else _save_mpl(mpl_fn(study, **kw), out / f"{key}.png"))
+                files[f"{key}_png"] = png_fn(study, out / f"{key}.png", **kw)
                 html_fn(study, **kw).write_html(str(out / f"{key}.html"), include_plotlyjs="cdn")
                 files[f"{key}_html"] = out / f"{key}.html"
             except (ValueError, RuntimeError) as exc:
@@ -113,10 +119,10 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
     best_lines = _result_lines(name, storage)
     st = studies.status(name, storage)
     if "best" in st:
-        trial_dir = studies.run_dir(name) / "trials" / f"{st['best']['trial']:06d}"
+        folder = trial_dir(studies.run_dir(name), st["best"]["trial"])
         for pic in ("design.png", "climb.mp4"):
-            if (trial_dir / pic).exists():
-                shutil.copy(trial_dir / pic, out / f"best_{pic}")
+            if (folder / pic).exists():
+                shutil.copy(folder / pic, out / f"best_{pic}")
                 files[f"best_{pic}"] = out / f"best_{pic}"
     md = [f"# Study {name}", "", f"{len(study.trials)} trials: " + ", ".join(
         f"{s.name.lower()} {sum(t.state == s for t in study.trials)}" for s in optuna.trial.TrialState

@@ -25,7 +25,7 @@ from roach_design.core.errors import StudyError, UserError
 from roach_design.core.process import die_with_parent
 from search.confirm import run_confirmation
 from search.confirm import summary as confirmation_summary
-from search.objective import Objective, TrialFailed, TrialTakenOver
+from search.objective import Objective, TrialFailed, TrialTakenOver, trial_dir
 from search.spec import StudySpec, load_spec, parse_spec
 from search.storage import STORAGE_ENV, make_storage, redact, without_password
 
@@ -393,7 +393,7 @@ def export_best(name: str, out_dir: str | Path, storage: str | None = None) -> l
               "improvement_ci95": confirmed["improvement_ci95"], "mcnemar_p": confirmed["mcnemar_p"]})]
     for t in _best_trials(study, spec) if len(spec.directions) > 1 else []:
         jobs.append((out / "pareto" / f"trial-{t.number:06d}", spec.design(dict(t.params)),
-                     run_dir(name) / "trials" / f"{t.number:06d}" / "policy",
+                     trial_dir(run_dir(name), t.number) / "policy",
                      {"trial": t.number, "values": t.values, **t.user_attrs}))
     for _, _, src, _ in jobs:
         if not (src / "weights.npz").is_file():
