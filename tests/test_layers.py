@@ -107,3 +107,25 @@ def test_a_lower_layer_importing_a_higher_one_is_caught(tmp_path) -> None:
     bad.write_text("def f():\n    from search.study import run\n    return run\n")
     (module, _, in_func, _), = _imports(bad)
     assert module == "search.study" and in_func and _layer(module) > _layer("mjcf_builder.bad")
+
+
+def test_the_command_list_imports_no_command_and_says_what_each_command_says() -> None:
+    """``roach-design --help`` reads the one-line helps from source: the same lines, no import."""
+    import subprocess
+    import sys
+
+    import click
+
+    from roach_design.cli import COMMANDS, main, short_help
+
+    probe = ("import sys; from click.testing import CliRunner; from roach_design.cli import main; "
+             "r = CliRunner().invoke(main, ['--help']); print(r.output); "
+             "print(sorted(m for m in ('torch', 'optuna', 'mujoco', 'dm_control', 'matplotlib') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert out.rstrip().endswith("[]"), out
+    ctx = click.Context(main)
+    for name in COMMANDS:  # against click's own line from the imported command, at two widths
+        command = main.get_command(ctx, name)
+        for limit in (40, 70):
+            assert short_help(name, limit) == command.get_short_help_str(limit), name
+        assert f"  {name}" in out and short_help(name, 80 - 6 - max(map(len, COMMANDS))) in out, name

@@ -1,14 +1,19 @@
 """The ``roach-design`` command line: the top layer, one module per command group.
 
 Groups load lazily (``LazyGroup``), so ``roach-design design`` never imports torch or
-optuna, while each group's module imports what it needs at its top.
+optuna, while each group's module imports what it needs at its top. The top-level help
+reads each command's one line from its docstring in the module's source, so listing the
+commands imports none of them (5 s of torch, optuna and MuJoCo otherwise).
 """
 
 from __future__ import annotations
 
+import ast
 import importlib
+import importlib.util
 import os
 import sys
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported: no screen here
 
@@ -44,12 +49,28 @@ class LazyGroup(click.Group):
         module, attr = COMMANDS[cmd_name].split(":")
         return getattr(importlib.import_module(module), attr)
 
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """Click's listing, with each one-line help read from source instead of an import."""
+        names = self.list_commands(ctx)
+        limit = formatter.width - 6 - max(len(n) for n in names)  # click's own spacing
+        with formatter.section("Commands"):
+            formatter.write_dl([(name, short_help(name, limit)) for name in names])
+
     def invoke(self, ctx: click.Context):  # type: ignore[override]
         try:
             return super().invoke(ctx)
         except UserError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(2)
+
+
+def short_help(name: str, limit: int) -> str:
+    """A command's one line as click would make it from its docstring, found without importing."""
+    module, attr = COMMANDS[name].split(":")
+    source = importlib.util.find_spec(module).origin
+    tree = ast.parse(Path(source).read_text(encoding="utf-8"), source)
+    fn = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == attr)
+    return click.Command(name, help=ast.get_docstring(fn)).get_short_help_str(limit)  # click's own shortening
 
 
 @click.group(cls=LazyGroup)
