@@ -105,8 +105,12 @@ def out_dir_option(required: bool = True, help: str = "output folder") -> Any:
                         callback=out_dir_callback, help=help)
 
 
+def design_option(help: str = "design TOML (none: the built-in default, which `roach-design design` prints)") -> Any:
+    return click.option("--design", "design_path", type=click.Path(dir_okay=False), help=help)
+
+
 def load_design(path: str | None, obstacle: str | None = None) -> Design:
-    """The design file's design (none: the paper's), on ``obstacle`` if one is given (``--obstacle``)."""
+    """The design file's design (none: ``Design()``), on ``obstacle`` if one is given (``--obstacle``)."""
     return apply_obstacle(Design.load(path) if path else Design(), obstacle)
 
 
@@ -131,8 +135,7 @@ def actor_options(f: Any) -> Any:
     for opt in reversed([
         click.option("--policy", "policy_dir", type=click.Path(), help="checkpoint folder of a trained policy"),
         click.option("--controller", type=str, help="a built-in controller: scripted"),
-        click.option("--design", "design_path", type=click.Path(dir_okay=False),
-                     help="design TOML (default: the paper's design)"),
+        design_option(),
     ]):
         f = opt(f)
     return f

@@ -7,18 +7,18 @@ from pathlib import Path
 import click
 
 from mjcf_builder.export import export_design
-from roach_design.cli.common import load_design, out_dir_option
+from roach_design.cli.common import design_option, load_design, out_dir_option
 
 
 @click.command("design")
-@click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML to check")
+@design_option(help="design TOML to check (none: the built-in default)")
 def design_cmd(design_path: str | None) -> None:
     """Validate a design file and print it in full (defaults filled in)."""
     click.echo(load_design(design_path).to_toml(), nl=False)
 
 
 @click.command("export-mjcf")
-@click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML (default: paper design)")
+@design_option()
 @out_dir_option()
 def export_mjcf(design_path: str | None, out_dir: str) -> None:
     """Write scene.xml, design.toml and build_sheet.md for hardware builders."""

@@ -14,6 +14,7 @@ from roach_design.cli.common import (
     WORKERS,
     Finite,
     actor_options,
+    design_option,
     load_actor,
     load_design,
     obstacle_option,
@@ -104,7 +105,7 @@ def evaluate_table_cmd(policy_dir, controller, design_path, episodes, seed, work
 @evaluate_cmd.command("compare")
 @click.option("--policy", "policy_dir", required=True, type=click.Path(), help="the policy under test")
 @click.option("--against", "against_dir", required=True, type=click.Path(), help="the policy it is compared with")
-@click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML (default: the paper's)")
+@design_option()
 @click.option("--scenario", default="full", show_default=True, type=click.Choice(["full", "I", "II", "III"]))
 @obstacle_option
 @click.option("--episodes", default=200, show_default=True, type=EPISODES, help="episodes per seed")

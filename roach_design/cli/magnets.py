@@ -12,11 +12,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from mjcf_builder.magnet_check import magnet_report  # noqa: E402
-from roach_design.cli.common import load_design, out_dir_option  # noqa: E402
+from roach_design.cli.common import design_option, load_design, out_dir_option  # noqa: E402
 
 
 @click.command("magnets")
-@click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML (default: paper design)")
+@design_option()
 @click.option("--json", "as_json", is_flag=True, help="print the curves as JSON")
 @out_dir_option(required=False, help="folder for magnets.png/.json")
 def magnets_cmd(design_path: str | None, as_json: bool, out_dir: str | None) -> None:

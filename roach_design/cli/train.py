@@ -21,6 +21,7 @@ from roach_design.cli.common import (
     WORKERS,
     Finite,
     check_writable_dir,
+    design_option,
     load_design,
 )
 from roach_design.core.errors import OptionError
@@ -111,7 +112,7 @@ def train_select_cmd(out_dir, curriculum, episodes, workers) -> None:
 
 @train.command("finetune")
 @click.option("--policy", "policy_dir", required=True, type=click.Path(), help="checkpoint to start from")
-@click.option("--design", "design_path", type=click.Path(dir_okay=False), help="design TOML")
+@design_option()
 @click.option("--iterations", default=FineTuneTask.iterations, show_default=True, type=ITERATIONS)
 @click.option("--batch", "batch_actions", default=FineTuneTask.batch_actions, show_default=True, type=BATCH,
               help="actions per TRPO batch")
