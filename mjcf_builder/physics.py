@@ -20,8 +20,9 @@ legs meet only when their shells overlap, which the shell contacts prevent).
 from __future__ import annotations
 
 # 1 ms: NdFeB magnet pairs snapping together and held (a few newtons on 55 g robots, up
-# to 7 N/mm of force gradient near contact) stay together in MuJoCo only at 1.25 ms or
-# less; at 2, 2.5 and 5 ms the docked pair flies apart (README "Modelling choices").
+# to 7 N/mm of force gradient near contact): the search space's strongest pair stays
+# together in MuJoCo at 1 ms and flies apart at 1.25 ms and above
+# (docs/experiments/timestep_sweep.py, README "Modelling choices").
 TIMESTEP_S = 0.001
 
 # Collision bits: the environment touches legs and shells; shells touch each other and
