@@ -33,14 +33,16 @@ def coaxial() -> None:
         charge = mg.force_curve(spec, GAPS_M, method="surface-charge")
         meshed = mg.force_curve(spec, GAPS_M, method="magpylib-force")
         rel_c, rel_m = np.abs(charge / closed - 1), np.abs(meshed / closed - 1)
-        print(f"{dia * 1e3:>4.0f} x {th * 1e3:<3.0f} {rel_c.max():>15.1e} {rel_m.max():>14.2%} {rel_m[1:].max():>16.2%}")
+        print(f"{dia * 1e3:>4.0f} x {th * 1e3:<3.0f} {rel_c.max():>15.1e} {rel_m.max():>14.2%}"
+              f" {rel_m[1:].max():>16.2%}")
 
 
 def sideways(gap_m: float = 0.001) -> None:
     spec = mg.MagnetSpec("disc", 0.006, 0.003, "N42")
     print(f"\n2. 6 x 3 mm N42 at {gap_m * 1e3:.0f} mm face gap, shifted sideways: magpylib vs the scene's"
           " centre-line force")
-    print(f"{'shift (mm)':>10} {'sideways (N)':>13} {'scene':>7} {'ratio':>6} {'axial (N)':>10} {'scene':>7} {'ratio':>6}")
+    print(f"{'shift (mm)':>10} {'sideways (N)':>13} {'scene':>7} {'ratio':>6}"
+          f" {'axial (N)':>10} {'scene':>7} {'ratio':>6}")
     axis = gap_m + spec.thickness_m  # centre distance along the axis
     for s in (0.001, 0.002, 0.003, 0.004):
         side = mg.lateral_force(spec, gap_m, s)
