@@ -346,7 +346,8 @@ def bench_premise(episodes: int = 200, seed: int = 0, design: Design | None = No
         with Sampler(design, config, n_workers=2) as sampler:
             paths = sampler.episodes(actor, [path_seed(seed, i) for i in range(episodes)])
         k = sum("Success" in p.info.get("states", []) for p in paths)
-        out[name] = {"success_rate": k / episodes, "success_ci95": list(wilson_interval(k, episodes))}
+        out[name] = {"success_rate": k / episodes, "success_ci95": list(wilson_interval(k, episodes)),
+                     "successes": k, "unstable": sum(p.info.get("termination") == "unstable" for p in paths)}
     return out
 
 

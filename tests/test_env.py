@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from roach_design.bench import MECHANISM_START, premise_configs
+from roach_design.bench import MECHANISM_START, bench_premise, premise_configs
 from roach_design.core.design import Design
 from roach_design.core.errors import OptionError
 from roach_design.evaluation.evaluate import evaluate, wilson_interval
@@ -278,10 +278,9 @@ def test_the_winch_margin_drives_the_robots_exactly_as_a_floored_law() -> None:
 
 def test_cooperation_is_needed_a_lone_robot_and_an_unconnected_pair_do_not_climb() -> None:
     """The premise of the project: at most 5% (here at most 1 of 20) without the partner or connections."""
-    for name, (actor, config) in premise_configs().items():
-        paths = [run_path(ClimbEnv(Design(), config), actor, seed) for seed in range(20)]
-        assert sum("Success" in p.info["states"] for p in paths) <= 1, name
-        assert not any(p.info.get("termination") == "unstable" for p in paths), name
+    res = bench_premise(episodes=20, seed=0)  # what `roach-design bench premise` measures, on 2 workers
+    for name in premise_configs():
+        assert res[name]["successes"] <= 1 and res[name]["unstable"] == 0, (name, res[name])
 
 
 def test_a_paired_difference_counts_only_when_interval_and_mcnemar_agree() -> None:

@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 import textwrap
+from concurrent.futures import ThreadPoolExecutor
 
 import mujoco
 import numpy as np
@@ -296,16 +297,19 @@ def _corner_designs() -> list[tuple[str, Design]]:
 
 
 def test_every_corner_of_the_design_space_runs_10_s_without_warnings(make_sim) -> None:
-    rng = np.random.default_rng(0)
-    failures = []
-    for name, design in _corner_designs():
-        sim = make_sim(design)
+    def broken(k: int, sim) -> bool:
+        rng = np.random.default_rng(k)  # each corner its own commands, whatever thread runs it
+        lo, hi = sim.model.actuator_ctrlrange[:, 0], sim.model.actuator_ctrlrange[:, 1]
         for _ in range(100):  # 10 s, a new random command every 0.1 s
-            sim.data.ctrl[:] = rng.uniform(sim.model.actuator_ctrlrange[:, 0], sim.model.actuator_ctrlrange[:, 1])
+            sim.data.ctrl[:] = rng.uniform(lo, hi)
             sim.run(0.1)
-        if has_warning(sim.data) or not np.all(np.isfinite(sim.data.qpos)):
-            failures.append(name)
-    assert not failures
+        return has_warning(sim.data) or not np.all(np.isfinite(sim.data.qpos))
+
+    corners = _corner_designs()
+    sims = [make_sim(design) for _, design in corners]  # built here; only the stepping is shared out
+    with ThreadPoolExecutor(2) as pool:  # mj_step lets go of the GIL: both cores step
+        flags = list(pool.map(broken, range(len(sims)), sims))
+    assert not [name for (name, _), bad in zip(corners, flags, strict=True) if bad]
 
 
 def test_one_robot_at_full_leg_speed_runs_forward(make_sim) -> None:
