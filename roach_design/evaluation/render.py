@@ -24,14 +24,21 @@ from roach_design.sim.env import ClimbEnv, EnvConfig  # noqa: E402
 
 ENGAGED_RGBA = np.array([1.0, 0.9, 0.1, 1.0])
 FORMATS = (".mp4", ".gif", ".png")
+# MuJoCo's default shadow map is 4096 px a side. For frames of 480-640 px, 2048 gives the same
+# picture (0.05% of pixels differ by more than 8 of 255) at 75-78% of the frame time through
+# EGL's software renderer; 1024 stripes the tilted shells with shadow acne
+# (docs/experiments/render_cost.py).
+SHADOW_MAP_PX = 2048
 
 
 class EpisodeRenderer:
-    def __init__(self, env: ClimbEnv, width: int = 640, height: int = 360) -> None:
+    def __init__(self, env: ClimbEnv, width: int = 640, height: int = 360,
+                 shadow_map_px: int = SHADOW_MAP_PX) -> None:
         self.env, self.width, self.height = env, width, height
         m = env.model
         m.vis.global_.offwidth = max(m.vis.global_.offwidth, width)
         m.vis.global_.offheight = max(m.vis.global_.offheight, height)
+        m.vis.quality.shadowsize = shadow_map_px  # read when the renderer's GL context is made
         self.renderer = mujoco.Renderer(m, height, width)
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
