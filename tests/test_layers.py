@@ -116,16 +116,16 @@ def test_the_command_list_imports_no_command_and_says_what_each_command_says() -
 
     import click
 
-    from roach_design.cli import COMMANDS, main, short_help
+    from roach_design.cli import COMMANDS, main
 
     probe = ("import sys; from click.testing import CliRunner; from roach_design.cli import main; "
              "r = CliRunner().invoke(main, ['--help']); print(r.output); "
              "print(sorted(m for m in ('torch', 'optuna', 'mujoco', 'dm_control', 'matplotlib') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
-    assert out.rstrip().endswith("[]"), out
-    ctx = click.Context(main)
-    for name in COMMANDS:  # against click's own line from the imported command, at two widths
-        command = main.get_command(ctx, name)
-        for limit in (40, 70):
-            assert short_help(name, limit) == command.get_short_help_str(limit), name
-        assert f"  {name}" in out and short_help(name, 80 - 6 - max(map(len, COMMANDS))) in out, name
+    assert out.rstrip().endswith("[]") and all(f"  {name} " in out for name in COMMANDS), out
+    for width in (60, 100):  # the listing equals click's own, which imports every command
+        ctx = click.Context(main)
+        ours, clicks = click.HelpFormatter(width=width), click.HelpFormatter(width=width)
+        main.format_commands(ctx, ours)
+        click.Group.format_commands(main, ctx, clicks)
+        assert ours.getvalue() == clicks.getvalue() and clicks.getvalue().count("\n") > len(COMMANDS)
