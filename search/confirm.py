@@ -17,8 +17,6 @@ from typing import Any
 import optuna
 import pyarrow as pa
 
-from policies.checkpoint import load_actor
-from policies.finetune import fine_tune, finished
 from roach_design.core.seeding import path_seed
 from roach_design.evaluation.evaluate import evaluate
 from roach_design.evaluation.stats import paired_difference, wilson_interval
@@ -41,6 +39,10 @@ def eval_seed(spec: StudySpec, j: int) -> int:
 def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampling_workers: int = 2,
                    on_stage: Any = None) -> dict[str, Any]:
     """Fine-tune ``params``'s design with each confirmation seed and evaluate it on fresh seeds."""
+    # lazy: torch only where the confirmation trains, so `study status` can read its summary without it
+    from policies.checkpoint import load_actor
+    from policies.finetune import fine_tune, finished  # lazy: as above
+
     design = spec.design(params)
     conditions = spec.conditions(design)
     per = spec.confirm_episodes // spec.confirm_finetune_seeds

@@ -13,8 +13,6 @@ from optuna.artifacts import FileSystemArtifactStore, upload_artifact
 from optuna_dashboard import save_note
 
 from mjcf_builder.export import export_design
-from policies.checkpoint import load_actor
-from policies.finetune import fine_tune
 from roach_design.core.errors import DesignError, StudyError, UserError
 from roach_design.evaluation.evaluate import episodes_table, evaluate
 from roach_design.sim.sampling import Sampler
@@ -123,6 +121,10 @@ class Objective:
         return number
 
     def _run(self, trial: optuna.Trial) -> float | tuple[float, float]:
+        # lazy: torch only where a trial trains, so `study status` and the dashboard start without it
+        from policies.checkpoint import load_actor
+        from policies.finetune import fine_tune  # lazy: as above
+
         spec, t0 = self.spec, time.perf_counter()
         row: dict[str, Any] = {"trial": trial.number, "worker": self.worker_id, "pruned": False}
         trial.set_user_attr("worker", self.worker_id)

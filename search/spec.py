@@ -9,7 +9,7 @@ from typing import Any
 import optuna
 
 import policies
-from policies.finetune import FineTuneTask
+from policies.finetune_task import FineTuneTask
 from roach_design.core import checks
 from roach_design.core.design import FIELD_PATHS, Design, bounds, field_info, parse_toml, read_text
 from roach_design.core.errors import SpecError, UserError

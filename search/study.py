@@ -20,7 +20,6 @@ from typing import Any
 import optuna
 
 from mjcf_builder.export import export_design
-from policies.checkpoint import check as check_checkpoint
 from roach_design.core.errors import StudyError, UserError
 from roach_design.core.process import die_with_parent
 from search.confirm import run_confirmation
@@ -113,14 +112,21 @@ def spec_diff(old: str, new: str) -> list[str]:
             if a.get(k, "(unset)") != b.get(k, "(unset)")]
 
 
+def _check_base_policy(spec: StudySpec) -> None:
+    """The spec's base policy loaded whole, so a broken one is refused before any work, by its field."""
+    from policies.checkpoint import check  # lazy: torch only for the commands that use the policy
+
+    try:
+        check(spec.base_policy_dir, "study.base_policy")
+    except UserError as exc:
+        raise StudyError("study.base_policy", spec.base_policy, exc.allowed) from None
+
+
 def create(name: str, spec_path: str | Path, storage: str | None = None, load_if_exists: bool = False,
            replace_spec: bool = False) -> optuna.Study:
     _check_name(name)
     spec = load_spec(spec_path)
-    try:
-        check_checkpoint(spec.base_policy_dir, "study.base_policy")
-    except UserError as exc:
-        raise StudyError("study.base_policy", spec.base_policy, exc.allowed) from None
+    _check_base_policy(spec)
     url = storage or os.environ.get(STORAGE_ENV) or default_storage(name)
     folder = run_dir(name)
     folder.mkdir(parents=True, exist_ok=True)  # the SQLite default lives in it
@@ -189,10 +195,7 @@ def _optimize(name: str, storage: str | None, n_trials: int, timeout: float | No
     # a sampler of its own: seeded by this worker and by how far the study is, so two
     # processes never draw the same parameters and a resumed run does not repeat its first
     study.sampler = spec.make_sampler(zlib.crc32(worker_id.encode()) * 100_003 + len(study.trials))
-    try:  # a base policy broken since 'create' stops the study before any trial
-        check_checkpoint(spec.base_policy_dir, "study.base_policy")
-    except UserError as exc:
-        raise StudyError("study.base_policy", spec.base_policy, exc.allowed) from None
+    _check_base_policy(spec)  # a base policy broken since 'create' stops the study before any trial
     _requeue_interrupted(study)
     objective = Objective(spec, run_dir(name), sampling_workers, worker_id, on_stage)
     start = time.monotonic()
@@ -314,7 +317,7 @@ def _join_all(procs: list[Any]) -> None:
 def confirm(name: str, storage: str | None = None, sampling_workers: int = 2, on_stage: Any = None) -> dict[str, Any]:
     """Confirm the top-k screened designs and the baseline on fresh seeds (see search.confirm)."""
     study, spec = load(name, storage)
-    check_checkpoint(spec.base_policy_dir, "study.base_policy")
+    _check_base_policy(spec)
     try:
         out = run_confirmation(study, spec, run_dir(name), sampling_workers, on_stage)
     except ValueError as exc:

@@ -129,3 +129,14 @@ def test_the_command_list_imports_no_command_and_says_what_each_command_says() -
         main.format_commands(ctx, ours)
         click.Group.format_commands(main, ctx, clicks)
         assert ours.getvalue() == clicks.getvalue() and clicks.getvalue().count("\n") > len(COMMANDS)
+
+
+def test_the_study_commands_that_train_nothing_load_without_torch() -> None:
+    """Reading a spec and a study (status, report, dashboard) needs no torch: 1.8 s of every such call."""
+    import subprocess
+    import sys
+
+    probe = ("import sys, roach_design.cli.study, search.spec, search.report; "
+             "print(sorted(m for m in ('torch', 'policies.trpo', 'policies.checkpoint') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out

@@ -158,8 +158,8 @@ def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path
     baseline the same, and the screening's budget stays the default. A confirmation killed
     after a long fine-tune resumes without redoing it, and only a fine-tune of the same
     design and task counts as done."""
+    from policies import finetune
     from policies.finetune import FINETUNE_LOG
-    from search import confirm
     from search.confirm import confirm_design
 
     text = tiny_study.read_text()
@@ -174,8 +174,8 @@ def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path
     for j in range(spec.confirm_finetune_seeds):
         log = json.loads((tmp_path / "c" / f"finetune-seed-{j}" / "policy" / FINETUNE_LOG).read_text())
         assert len(log) == 3 and all(row["actions"] >= 40 for row in log)
-    real, calls = confirm.fine_tune, []
-    monkeypatch.setattr(confirm, "fine_tune", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
+    real, calls = finetune.fine_tune, []  # the confirmation imports it when it runs
+    monkeypatch.setattr(finetune, "fine_tune", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
     again = confirm_design(spec, spec.baseline_params(), tmp_path / "c", sampling_workers=0)
     assert calls == [] and again["successes"] == res["successes"]  # done fine-tunes are kept, same numbers
     longer = parse_spec(text.replace("[confirm]\n",
@@ -240,14 +240,14 @@ def test_train_finetune_reproduces_a_trials_weights_bit_for_bit(tiny_study, tmp_
 
 
 def test_an_error_that_is_not_the_designs_stops_the_study_with_its_reason(tiny_study, monkeypatch) -> None:
-    from search import objective
+    from policies import finetune
 
     studies.create("broken", tiny_study)
 
     def disk_full(*a, **k):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(objective, "fine_tune", disk_full)
+    monkeypatch.setattr(finetune, "fine_tune", disk_full)  # the trial imports it when it runs
     with pytest.raises(StudyError, match="No space left on device"):
         studies.run("broken", 5, sampling_workers=0)
     st, _ = studies.load("broken")
