@@ -109,20 +109,28 @@ def test_a_lower_layer_importing_a_higher_one_is_caught(tmp_path) -> None:
     assert module == "search.study" and in_func and _layer(module) > _layer("mjcf_builder.bad")
 
 
-def test_the_command_list_imports_no_command_and_says_what_each_command_says() -> None:
-    """``roach-design --help`` reads the one-line helps from source: the same lines, no import."""
+def _fresh(code: str, modules: tuple[str, ...]) -> tuple[str, list[str]]:
+    """``code``'s output in a fresh interpreter, and which of ``modules`` it left imported."""
     import subprocess
     import sys
 
+    marker = "--- loaded:"
+    probe = f"{code}\nimport sys\nprint({marker!r}, [m for m in {modules!r} if m in sys.modules])"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    text, _, loaded = out.rpartition(marker)
+    return text, ast.literal_eval(loaded.strip())
+
+
+def test_the_command_list_imports_no_command_and_says_what_each_command_says() -> None:
+    """``roach-design --help`` reads the one-line helps from source: the same lines, no import."""
     import click
 
     from roach_design.cli import COMMANDS, main
 
-    probe = ("import sys; from click.testing import CliRunner; from roach_design.cli import main; "
-             "r = CliRunner().invoke(main, ['--help']); print(r.output); "
-             "print(sorted(m for m in ('torch', 'optuna', 'mujoco', 'dm_control', 'matplotlib') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
-    assert out.rstrip().endswith("[]") and all(f"  {name} " in out for name in COMMANDS), out
+    out, loaded = _fresh("from click.testing import CliRunner; from roach_design.cli import main; "
+                         "print(CliRunner().invoke(main, ['--help']).output)",
+                         ("torch", "optuna", "mujoco", "dm_control", "matplotlib"))
+    assert loaded == [] and all(f"  {name} " in out for name in COMMANDS), (loaded, out)
     for width in (60, 100):  # the listing equals click's own, which imports every command
         ctx = click.Context(main)
         ours, clicks = click.HelpFormatter(width=width), click.HelpFormatter(width=width)
@@ -133,10 +141,6 @@ def test_the_command_list_imports_no_command_and_says_what_each_command_says() -
 
 def test_the_study_commands_that_train_nothing_load_without_torch() -> None:
     """Reading a spec and a study (status, report, dashboard) needs no torch: 1.8 s of every such call."""
-    import subprocess
-    import sys
-
-    probe = ("import sys, roach_design.cli.study, search.spec, search.report; "
-             "print(sorted(m for m in ('torch', 'policies.trpo', 'policies.checkpoint') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "[]", out
+    _, loaded = _fresh("import roach_design.cli.study, search.spec, search.report",
+                       ("torch", "policies.trpo", "policies.checkpoint"))
+    assert loaded == [], loaded

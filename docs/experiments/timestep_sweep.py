@@ -17,18 +17,17 @@ import sys
 
 import mujoco
 import numpy as np
+from docked_walk import design_for  # this folder's: a catalogue magnet as a design
 
-from roach_design.core.design import Design
 from roach_design.core.task import apply_obstacle
 from roach_design.sim.env import ClimbEnv
 from roach_design.sim.tasks import env_config_for
 
 STEPS_S = (0.005, 0.0025, 0.002, 0.00125, 0.001)
 APART_M = 0.010
-DESIGNS = {  # the default magnet, and the search space's strongest (the panel's corner)
-    "default (10 x 2 mm N42, 2 mm cover)": {},
-    "10 x 3 mm N52, no cover": {"magnets.diameter_m": 0.010, "magnets.thickness_m": 0.003,
-                                "magnets.grade": "N52", "magnets.cover_m": 0.0},
+MAGNETS = {  # the default magnet, and the search space's strongest (the panel's corner), as docked_walk.py's
+    "default (10 x 2 mm N42, 2 mm cover)": None,
+    "10 x 3 mm N52, no cover": (0.010, 0.003, "N52", 0.0),
 }
 
 
@@ -56,8 +55,8 @@ def docked_walk(env: ClimbEnv, dt: float, seed: int) -> tuple[float, float, floa
 
 def main(seeds: int) -> None:
     print(f"flat ground, the docked pair walking 1 s at full speed, seeds 0..{seeds - 1}; gaps in mm")
-    for name, fields in DESIGNS.items():
-        env = ClimbEnv(apply_obstacle(Design().replace(**fields), "flat"), env_config_for("II"))
+    for name, magnet in MAGNETS.items():
+        env = ClimbEnv(apply_obstacle(design_for(magnet), "flat"), env_config_for("II"))
         print(f"\n{name}\n{'step (ms)':>10} {'settled':>8} {'largest':>8}  apart at 1 s  unstable")
         for dt in STEPS_S:
             runs = [docked_walk(env, dt, seed) for seed in range(seeds)]

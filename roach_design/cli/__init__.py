@@ -9,6 +9,7 @@ commands imports none of them (5 s of torch, optuna and MuJoCo otherwise).
 from __future__ import annotations
 
 import ast
+import functools
 import importlib
 import importlib.util
 import os
@@ -64,13 +65,18 @@ class LazyGroup(click.Group):
             sys.exit(2)
 
 
+@functools.cache
+def _docstrings(module: str) -> dict[str, str | None]:
+    """The top-level functions' docstrings of a module, read from its source (parsed once)."""
+    source = importlib.util.find_spec(module).origin
+    tree = ast.parse(Path(source).read_text(encoding="utf-8"), source)
+    return {n.name: ast.get_docstring(n) for n in tree.body if isinstance(n, ast.FunctionDef)}
+
+
 def short_help(name: str, limit: int) -> str:
     """A command's one line as click would make it from its docstring, found without importing."""
     module, attr = COMMANDS[name].split(":")
-    source = importlib.util.find_spec(module).origin
-    tree = ast.parse(Path(source).read_text(encoding="utf-8"), source)
-    fn = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == attr)
-    return click.Command(name, help=ast.get_docstring(fn)).get_short_help_str(limit)  # click's own shortening
+    return click.Command(name, help=_docstrings(module)[attr]).get_short_help_str(limit)  # click's own shortening
 
 
 @click.group(cls=LazyGroup)
