@@ -32,8 +32,15 @@ def test_table_has_every_obstacle_and_the_papers_numbers(tmp_path) -> None:
     assert list(summaries) == TABLE_OBSTACLES
     md = (tmp_path / "table.md").read_text()
     assert "| Pitched Up | Success |" in md and "0.52" in md and "slope:50" in md  # the paper's 5 cm figure
+    assert "up to 4 s each" in md and "| (horizon) | unresolved |" in md
     csv = pd.read_csv(tmp_path / "table.csv")
-    assert set(csv["obstacle"]) == set(TABLE_OBSTACLES) and len(csv) == 8 * 8
+    assert set(csv["obstacle"]) == set(TABLE_OBSTACLES) and len(csv) == 8 * 8 + 8
+    # the last row: episodes censored at the horizon (no exit), from the episodes' own outcomes
+    left = csv[csv["from"] == "(horizon)"].set_index("obstacle")["count"]
+    for obstacle, s in summaries.items():
+        ended = sum(s["outcome_counts"][k] for k in ("Success", "Flip Over", "Lateral"))
+        assert left[obstacle] == s["episodes"] - ended
+    assert left.sum() > 0  # 4 s is too short for the scripted climber to finish every episode
     for obstacle in TABLE_OBSTACLES:
         assert _png_ok(tmp_path / f"transitions_{obstacle.replace(':', '_')}.png")
 

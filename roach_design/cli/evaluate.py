@@ -25,6 +25,7 @@ from roach_design.core.task import PAPER_BACK_START_XY_M, obstacle_name
 from roach_design.evaluation.evaluate import (
     DEFAULT_EPISODES,
     DEFAULT_SEED,
+    TABLE_HORIZON_S,
     evaluate,
     evaluate_table,
     paired,
@@ -94,7 +95,8 @@ def _batch_options(f):
 
 @evaluate_cmd.command("table")
 @_batch_options
-@click.option("--horizon", type=HORIZON, default=None, help="seconds per episode (default 15)")
+@click.option("--horizon", type=HORIZON, default=TABLE_HORIZON_S, show_default=True,
+              help="seconds an episode may take (an episode still pitched up at its end is left out of the rows)")
 def evaluate_table_cmd(policy_dir, controller, design_path, episodes, seed, workers, out_dir, horizon) -> None:
     """The paper's Table 4.1: slopes of 20-50 deg and steps of 3-6 cm, beside its numbers."""
     design = load_design(design_path)

@@ -23,7 +23,7 @@ from roach_design.core.seeding import path_seed
 from roach_design.core.task import apply_obstacle, obstacle_name
 from roach_design.evaluation import plots
 from roach_design.evaluation.stats import paired_difference, wilson_interval
-from roach_design.sim.env import CONTROL_DT_S, Outcome, check_start
+from roach_design.sim.env import ABSORBING, CONTROL_DT_S, Outcome, check_start
 from roach_design.sim.sampling import Actor, Path, Sampler
 from roach_design.sim.tasks import env_config_for
 
@@ -212,8 +212,24 @@ PAPER_TABLE = {  # Table 4.1, columns in TABLE_OBSTACLES order; None where the p
 }
 
 
+# A row of Table 4.1 is the chance of each way out of a state, counted over the exits the
+# episodes make, so an episode still pitched up at its horizon has made no exit and drops out
+# of the count. At primitive II's 15 s that left out 40 of 100 episodes on the 6 cm step (the
+# shipped policy, seed 0), and they were not like the rest: given longer, many of them climb
+# (Pitched Up -> Success 0.261 at 15 s, 0.349 at 30 s, 0.395 at 60 s). The table gives each
+# episode up to 60 s and says, for every obstacle, how many are still unresolved at the end.
+TABLE_HORIZON_S = 60.0
+UNRESOLVED = ("(horizon)", "unresolved")  # the table's last row: episodes that ended in no absorbing state
+
+
+def unresolved_count(summary: dict[str, Any]) -> int:
+    """Episodes that reached the horizon in a state that is not absorbing (censored for the table)."""
+    absorbing = {str(s) for s in ABSORBING}
+    return sum(c for s, c in summary["outcome_counts"].items() if s not in absorbing)
+
+
 def evaluate_table(actor: Actor, design: Design, episodes: int, seed: int, out_dir: str | FsPath,
-                   workers: int = 2, horizon_s: float | None = None) -> dict[str, Any]:
+                   workers: int = 2, horizon_s: float = TABLE_HORIZON_S) -> dict[str, Any]:
     """Primitive II+III on the paper's eight obstacles; Markdown and CSV beside the paper."""
     out = FsPath(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -226,8 +242,10 @@ def evaluate_table(actor: Actor, design: Design, episodes: int, seed: int, out_d
             plots.transition_diagram(res.summary, out / f"transitions_{obstacle.replace(':', '_')}.png")
     header = "| From | To | " + " | ".join(TABLE_OBSTACLES) + " |"
     md = ["# Transition probabilities (ours [95% CI] / paper's Table 4.1)", "",
-          f"{episodes} episodes per obstacle from primitive II's start, seed {seed}. The paper's "
-          "'Start' is our 'Aligned'.", "", header, "|" + " --- |" * (len(TABLE_OBSTACLES) + 2)]
+          f"{episodes} episodes per obstacle from primitive II's start, up to {horizon_s:g} s each, seed {seed}. "
+          "The paper's 'Start' is our 'Aligned'. The last row counts the episodes still in a state that is "
+          "not absorbing at the horizon: they made no exit, so the rows above leave them out.", "", header,
+          "|" + " --- |" * (len(TABLE_OBSTACLES) + 2)]
     csv = ["from,to,obstacle,probability,ci_low,ci_high,count,paper"]
     for row in TABLE_ROWS:
         cells = []
@@ -241,6 +259,13 @@ def evaluate_table(actor: Actor, design: Design, episodes: int, seed: int, out_d
                                                   t["ci95"][1] if t else "", t["count"] if t else 0,
                                                   "" if paper is None else paper)))
         md.append(f"| {row[0]} | {row[1]} | " + " | ".join(cells) + " |")
+    cells = []
+    for obstacle in TABLE_OBSTACLES:
+        left, n = unresolved_count(summaries[obstacle]), summaries[obstacle]["episodes"]
+        lo, hi = wilson_interval(left, n)
+        cells.append(f"{left} of {n}")
+        csv.append(",".join(str(v) for v in (*UNRESOLVED, obstacle, left / n, lo, hi, left, "")))
+    md.append(f"| {UNRESOLVED[0]} | {UNRESOLVED[1]} | " + " | ".join(cells) + " |")
     (out / "table.md").write_text("\n".join(md) + "\n")
     (out / "table.csv").write_text("\n".join(csv) + "\n")
     (out / "table.json").write_text(json.dumps(summaries, indent=1) + "\n")
