@@ -193,7 +193,7 @@ class Objective:
                                ("timings_s", {**timings, "total_s": row["total_s"]}),
                                ("unstable_fraction", unstable), ("design_hash", design.digest())):
                 trial.set_user_attr(key, value)
-            files = [paths["scene"], paths["build_sheet"], paths["design"], policy_dir / "weights.npz",
+            files = [paths["scene"], paths["build_sheet"], paths["views"], paths["design"], policy_dir / "weights.npz",
                      policy_dir / "checkpoint.json", *self._pictures(trial, design, actor, s["success_rate"],
                                                                    folder)]
             for f in files:

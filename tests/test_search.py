@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -123,6 +124,10 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
         assert {"success_ci95", "outcome_fractions", "timings_s"} <= set(t.user_attrs)
         uploaded = [json.loads(v)["filename"] for k, v in t.system_attrs.items() if k.startswith("artifacts:")]
         assert {"scene.xml", "build_sheet.md", "weights.npz"} <= set(uploaded)
+        # the build sheet a reviewer opens in the dashboard: every file it names is there beside it
+        sheet = (studies.run_dir("tiny") / "trials" / f"{t.number:06d}" / "design" / "build_sheet.md").read_text()
+        named = set(re.findall(r"`([\w.-]+\.(?:png|xml|toml))`", sheet))
+        assert "views.png" in named and named <= set(uploaded)
 
     assert st.trials[0].user_attrs["baseline"] and st.trials[0].params == load_spec(tiny_study).baseline_params()
     s = studies.status("tiny")
