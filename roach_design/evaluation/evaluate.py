@@ -103,6 +103,9 @@ def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
         "success_ci95": [lo, hi],
         "outcome_fractions": {s: outcomes.get(s, 0) / n if n else 0.0 for s in STATES},
         "outcome_counts": {s: outcomes.get(s, 0) for s in STATES},
+        # episodes that met their horizon in a state that is not absorbing: they made no exit
+        # from it, so the transition probabilities below leave them out
+        "unresolved": sum(c for s, c in outcomes.items() if s not in {str(a) for a in ABSORBING}),
         "transitions": [
             {"from": a, "to": b, "count": c, "probability": c / leaving[a],
              "ci95": list(wilson_interval(c, leaving[a]))}
@@ -222,12 +225,6 @@ TABLE_HORIZON_S = 60.0
 UNRESOLVED = ("(horizon)", "unresolved")  # the table's last row: episodes that ended in no absorbing state
 
 
-def unresolved_count(summary: dict[str, Any]) -> int:
-    """Episodes that reached the horizon in a state that is not absorbing (censored for the table)."""
-    absorbing = {str(s) for s in ABSORBING}
-    return sum(c for s, c in summary["outcome_counts"].items() if s not in absorbing)
-
-
 def evaluate_table(actor: Actor, design: Design, episodes: int, seed: int, out_dir: str | FsPath,
                    workers: int = 2, horizon_s: float = TABLE_HORIZON_S) -> dict[str, Any]:
     """Primitive II+III on the paper's eight obstacles; Markdown and CSV beside the paper."""
@@ -261,7 +258,7 @@ def evaluate_table(actor: Actor, design: Design, episodes: int, seed: int, out_d
         md.append(f"| {row[0]} | {row[1]} | " + " | ".join(cells) + " |")
     cells = []
     for obstacle in TABLE_OBSTACLES:
-        left, n = unresolved_count(summaries[obstacle]), summaries[obstacle]["episodes"]
+        left, n = summaries[obstacle]["unresolved"], summaries[obstacle]["episodes"]
         lo, hi = wilson_interval(left, n)
         cells.append(f"{left} of {n}")
         csv.append(",".join(str(v) for v in (*UNRESOLVED, obstacle, left / n, lo, hi, left, "")))

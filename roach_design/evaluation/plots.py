@@ -42,8 +42,11 @@ def transition_diagram(summary: dict[str, Any], path: str | Path, title: str = "
         lo, hi = t["ci95"]
         ax.text(mx, my, f"{t['probability']:.3f}\n[{lo:.2f}, {hi:.2f}]", fontsize=7, ha="center",
                 bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
+    left = summary.get("unresolved", 0)
+    horizon = f" of up to {summary['horizon_s']:g} s" if "horizon_s" in summary else ""
     ax.set_title(title or f"{summary.get('scenario', '')} on {summary.get('obstacle', '')}: "
-                 f"{summary['episodes']} episodes", fontsize=10)
+                 f"{summary['episodes']} episodes{horizon}"
+                 + (f", {left} unresolved at the end (no exit, left out)" if left else ""), fontsize=10)
     return _save(fig, path)
 
 
