@@ -299,6 +299,21 @@ def test_wilson_interval() -> None:
     assert lo == pytest.approx(0.404, abs=1e-3) and hi == pytest.approx(0.596, abs=1e-3)
 
 
+def test_a_transitions_interval_counts_an_episodes_exits_as_one_cluster() -> None:
+    from roach_design.evaluation.stats import clustered_wilson_interval
+
+    # one exit per episode: the plain interval
+    assert clustered_wilson_interval([1] * 30 + [0] * 70, [1] * 100) == pytest.approx(wilson_interval(30, 100))
+    # 20 episodes leaving the state 5 times each, every exit of an episode going the same way:
+    # 100 exits that carry the information of 20
+    same = clustered_wilson_interval([5] * 6 + [0] * 14, [5] * 20)
+    assert same == pytest.approx(wilson_interval(6, 20), abs=1e-9) and same[0] < wilson_interval(30, 100)[0]
+    # exits that alternate within every episode are less variable than independent ones: never narrower
+    assert clustered_wilson_interval([1] * 20, [2] * 20) == pytest.approx(wilson_interval(20, 40))
+    with pytest.raises(ValueError, match="successes <= trials"):
+        clustered_wilson_interval([3], [2])
+
+
 def test_evaluate_command_is_deterministic_and_writes_its_files(tmp_path) -> None:
     outs = []
     for k in range(2):

@@ -18,7 +18,16 @@ from point_mass import PointMass
 from policies import checkpoint
 from policies.trpo import TRPO
 from roach_design.core.design import Design
-from roach_design.evaluation.evaluate import TABLE_OBSTACLES, evaluate, evaluate_table, primitive_i_map, write_result
+from roach_design.evaluation.evaluate import (
+    TABLE_OBSTACLES,
+    evaluate,
+    evaluate_table,
+    primitive_i_map,
+    summarize,
+    write_result,
+)
+from roach_design.evaluation.stats import wilson_interval
+from roach_design.sim.sampling import Path as Episode
 from roach_design.sim.scripted import ScriptedClimber
 
 
@@ -43,6 +52,21 @@ def test_table_has_every_obstacle_and_the_papers_numbers(tmp_path) -> None:
     assert left.sum() > 0  # 4 s is too short for the scripted climber to finish every episode
     for obstacle in TABLE_OBSTACLES:
         assert _png_ok(tmp_path / f"transitions_{obstacle.replace(':', '_')}.png")
+
+
+def test_a_transitions_interval_takes_the_exits_of_one_episode_as_one_cluster() -> None:
+    def episode(states: list[str]) -> Episode:
+        return Episode(0, np.zeros((1, 1)), np.zeros((0, 1)), np.zeros(0), True,
+                       {"states": states, "outcome": states[-1]})
+
+    # 10 episodes that fall back from pitched up four times and then flip, 10 that climb at once:
+    # 60 exits from Pitched Up, of which 10 climb, but only 20 episodes' worth of evidence
+    loop = ["Aligned", "Pitched Up"] * 5 + ["Flip Over"]
+    s = summarize([episode(loop)] * 10 + [episode(["Aligned", "Pitched Up", "Success"])] * 10, "II")
+    t = next(t for t in s["transitions"] if (t["from"], t["to"]) == ("Pitched Up", "Success"))
+    assert t["count"] == 10 and t["probability"] == pytest.approx(10 / 60)
+    naive = wilson_interval(10, 60)
+    assert t["ci95"][0] < naive[0] and t["ci95"][1] > naive[1]
 
 
 def test_primitive_i_map_and_pictures(tmp_path) -> None:

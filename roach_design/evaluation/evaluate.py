@@ -22,7 +22,7 @@ from roach_design.core.machine import machine
 from roach_design.core.seeding import path_seed
 from roach_design.core.task import apply_obstacle, obstacle_name
 from roach_design.evaluation import plots
-from roach_design.evaluation.stats import paired_difference, wilson_interval
+from roach_design.evaluation.stats import clustered_wilson_interval, paired_difference, wilson_interval
 from roach_design.sim.env import ABSORBING, CONTROL_DT_S, Outcome, check_start
 from roach_design.sim.sampling import Actor, Path, Sampler
 from roach_design.sim.tasks import env_config_for
@@ -86,14 +86,18 @@ def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
     goal = goal_state(scenario)
     successes = sum(_reached(p, goal) for p in paths)
     lo, hi = wilson_interval(successes, n)
-    transitions: Counter[tuple[str, str]] = Counter()
-    for p in paths:
-        states = p.info.get("states", [])
-        for a, b in zip(states, states[1:], strict=False):
-            transitions[(a, b)] += 1
+    per_episode = [Counter(zip(states, states[1:], strict=False))
+                   for states in (p.info.get("states", []) for p in paths)]
+    transitions: Counter[tuple[str, str]] = sum(per_episode, Counter())
     leaving: Counter[str] = Counter()
     for (a, _), c in transitions.items():
         leaving[a] += c
+
+    def ci95(a: str, b: str) -> list[float]:
+        # an episode can leave a state more than once: its exits are one cluster
+        return list(clustered_wilson_interval([e[(a, b)] for e in per_episode],
+                                              [sum(c for (x, _), c in e.items() if x == a) for e in per_episode]))
+
     times = [p.time_to_success_s for p in paths if p.time_to_success_s is not None]
     return {
         "episodes": n,
@@ -107,8 +111,7 @@ def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
         # from it, so the transition probabilities below leave them out
         "unresolved": sum(c for s, c in outcomes.items() if s not in {str(a) for a in ABSORBING}),
         "transitions": [
-            {"from": a, "to": b, "count": c, "probability": c / leaving[a],
-             "ci95": list(wilson_interval(c, leaving[a]))}
+            {"from": a, "to": b, "count": c, "probability": c / leaving[a], "ci95": ci95(a, b)}
             for (a, b), c in sorted(transitions.items())
         ],
         "time_to_success_s": {"count": len(times), "mean": float(np.mean(times)) if times else None,
@@ -241,7 +244,9 @@ def evaluate_table(actor: Actor, design: Design, episodes: int, seed: int, out_d
     md = ["# Transition probabilities (ours [95% CI] / paper's Table 4.1)", "",
           f"{episodes} episodes per obstacle from primitive II's start, up to {horizon_s:g} s each, seed {seed}. "
           "The paper's 'Start' is our 'Aligned'. The last row counts the episodes still in a state that is "
-          "not absorbing at the horizon: they made no exit, so the rows above leave them out.", "", header,
+          "not absorbing at the horizon: they made no exit, so the rows above leave them out. The intervals are "
+          "Wilson's at the effective number of exits: an episode that leaves a state several times is one "
+          "cluster (design effect, never below 1).", "", header,
           "|" + " --- |" * (len(TABLE_OBSTACLES) + 2)]
     csv = ["from,to,obstacle,probability,ci_low,ci_high,count,paper"]
     for row in TABLE_ROWS:

@@ -5,8 +5,11 @@ from __future__ import annotations
 import math
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95% Wilson score interval: sensible at 0 and n, unlike the normal approximation."""
+def wilson_interval(successes: float, n: float, z: float = 1.959964) -> tuple[float, float]:
+    """95% Wilson score interval: sensible at 0 and n, unlike the normal approximation.
+
+    Counts may be fractional: ``clustered_wilson_interval`` passes effective ones.
+    """
     if n == 0:
         return 0.0, 1.0
     p = successes / n
@@ -14,6 +17,29 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def clustered_wilson_interval(successes: list[int], trials: list[int],
+                              z: float = 1.959964) -> tuple[float, float]:
+    """Wilson interval for a proportion pooled over clusters, such as the exits of one state
+    counted over episodes: one episode can leave a state several times, and its exits are
+    not independent trials. The counts are shrunk by the design effect (Kish 1965), the
+    cluster-robust variance of the ratio over the binomial one, never below 1, and Wilson's
+    interval is taken at that effective sample size (Korn & Graubard 1998). With every
+    cluster holding one trial it is ``wilson_interval``.
+    """
+    if len(successes) != len(trials) or any(not 0 <= s <= t for s, t in zip(successes, trials, strict=True)):
+        raise ValueError("each cluster needs 0 <= successes <= trials")
+    k, m = sum(successes), sum(trials)
+    clusters = sum(t > 0 for t in trials)
+    if m == 0 or clusters < 2 or k in (0, m):
+        return wilson_interval(k, m, z)
+    p = k / m
+    # the sandwich (linearisation) variance of the ratio, without the small-sample factor
+    # n/(n-1), so that one trial per cluster gives back the binomial variance exactly
+    robust = sum((s - p * t) ** 2 for s, t in zip(successes, trials, strict=True)) / m**2
+    deff = max(1.0, robust / (p * (1 - p) / m))
+    return wilson_interval(k / deff, m / deff, z)
 
 
 def paired_difference(a: list[bool], b: list[bool], z: float = 1.959964) -> dict[str, float | list[float]]:
