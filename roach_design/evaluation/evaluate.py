@@ -86,17 +86,18 @@ def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
     goal = goal_state(scenario)
     successes = sum(_reached(p, goal) for p in paths)
     lo, hi = wilson_interval(successes, n)
-    per_episode = [Counter(zip(states, states[1:], strict=False))
-                   for states in (p.info.get("states", []) for p in paths)]
-    transitions: Counter[tuple[str, str]] = sum(per_episode, Counter())
+    sequences = [p.info.get("states", []) for p in paths]
+    moves = [Counter(zip(states, states[1:], strict=False)) for states in sequences]  # per episode
+    exits = [Counter(states[:-1]) for states in sequences]  # per episode: every state but the last is left
+    transitions: Counter[tuple[str, str]] = Counter()
     leaving: Counter[str] = Counter()
-    for (a, _), c in transitions.items():
-        leaving[a] += c
+    for m, e in zip(moves, exits, strict=True):
+        transitions.update(m)
+        leaving.update(e)
 
     def ci95(a: str, b: str) -> list[float]:
         # an episode can leave a state more than once: its exits are one cluster
-        return list(clustered_wilson_interval([e[(a, b)] for e in per_episode],
-                                              [sum(c for (x, _), c in e.items() if x == a) for e in per_episode]))
+        return list(clustered_wilson_interval([m[(a, b)] for m in moves], [e[a] for e in exits]))
 
     times = [p.time_to_success_s for p in paths if p.time_to_success_s is not None]
     return {
