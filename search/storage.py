@@ -1,7 +1,8 @@
 """Optuna storages with heartbeats, so a dead worker's trial is failed and retried.
 
 A worker beats every ``heartbeat_s``; a RUNNING trial whose beat is older than
-``grace_s`` is marked FAIL by the next worker that starts a trial, and
+``grace_s`` (or that never beat and started longer ago) is marked FAIL by the next
+worker that starts a trial, and
 the retry callback enqueues it again under a new number with the same
 parameters. A killed trial never wrote Parquet rows (they are written at its end), so
 no trial's rows are lost or written twice. SQLite and PostgreSQL behave the same.
@@ -9,9 +10,11 @@ no trial's rows are lost or written twice. SQLite and PostgreSQL behave the same
 
 from __future__ import annotations
 
+import copy
 import os
 import re
 import warnings
+from datetime import datetime, timedelta
 
 import optuna
 import sqlalchemy
@@ -101,6 +104,46 @@ def make_storage(url: str, heartbeat_s: float | None = None) -> optuna.storages.
     if url.startswith("sqlite"):
         _serialize_sqlite(storage.engine)
     return storage
+
+
+def fail_lost_trials(study: optuna.Study) -> None:
+    """Fail the RUNNING trials whose worker is gone, so that Optuna's retry callback reruns them.
+
+    Optuna's ``fail_stale_trials`` judges a trial by its last heartbeat, and a trial that never
+    beat is never stale: a worker killed between asking for a trial and its heartbeat thread's
+    first write (milliseconds, longer while another connection holds SQLite's lock) left the
+    trial RUNNING for ever and never retried (CI saw it once). Such a trial is failed once it
+    started longer than the grace period ago; its start time is the asking worker's clock (Optuna
+    writes it so), and a live trial failed by a skewed clock is taken over like any stale one.
+    """
+    optuna.storages.fail_stale_trials(study)
+    storage = study._storage  # Optuna wraps the RDBStorage in a cache; the heartbeat table is the RDB's
+    rdb = getattr(storage, "_backend", storage)
+    if not isinstance(rdb, RDBStorage) or rdb.heartbeat_interval is None:
+        return
+    grace = timedelta(seconds=rdb.grace_period or 2 * rdb.heartbeat_interval)
+    now = datetime.now()
+    old = [t.number for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
+           if t.datetime_start is not None and now - t.datetime_start > grace]
+    if not old:
+        return
+    study_id = storage.get_study_id_from_name(study.study_name)
+    ids = [storage.get_trial_id_from_study_id_trial_number(study_id, n) for n in old]
+    query = sqlalchemy.text("SELECT trial_id FROM trial_heartbeats WHERE trial_id IN :ids").bindparams(
+        sqlalchemy.bindparam("ids", expanding=True))
+    with rdb.engine.connect() as conn:
+        beaten = {row[0] for row in conn.execute(query, {"ids": ids})}
+    retry = storage.get_heartbeat_stale_trial_callback()
+    for trial_id in ids:
+        if trial_id in beaten:
+            continue  # Optuna's own check above judges it by its heartbeat
+        try:
+            if not storage.set_trial_state_values(trial_id, state=optuna.trial.TrialState.FAIL):
+                continue
+        except optuna.exceptions.UpdateFinishedTrialError:  # another worker failed it first
+            continue
+        if retry is not None:
+            retry(study, copy.deepcopy(storage.get_trial(trial_id)))
 
 
 def _serialize_sqlite(engine: sqlalchemy.engine.Engine) -> None:

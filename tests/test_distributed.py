@@ -137,6 +137,36 @@ def test_a_killed_worker_trial_is_failed_and_retried(backend, request, tmp_path,
     assert complete <= set(trials["trial"]) and set(episodes["trial"]) == complete
 
 
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage is supposed")  # asked by hand, not in optimize
+@pytest.mark.parametrize("backend", ["sqlite", "postgres"])
+def test_a_trial_whose_worker_died_before_its_first_heartbeat_is_failed_and_retried(backend, request, tmp_path,
+                                                                                     env) -> None:
+    """A worker killed between Optuna's ask and its heartbeat thread's first write leaves a
+    RUNNING trial with no heartbeat, which Optuna's staleness check never fails (CI saw one stay
+    RUNNING for ever): the next run fails it once it is older than the grace period and retries
+    it, and leaves alone a trial as old whose heartbeat is fresh."""
+    name = f"unbeaten-{backend}"
+    url = request.getfixturevalue("postgres_url") if backend == "postgres" else None
+    studies.create(name, _spec(tmp_path), storage=url)
+    url = url or studies.default_storage(name)
+    study = optuna.load_study(study_name=name, storage=make_storage(url, heartbeat_s=1))  # grace 3 s
+    lost, alive = study.ask(), study.ask()  # asked, never beaten: as if killed right after the ask
+    lost.suggest_float("magnets.cover_m", 0.0005, 0.003)
+    studies._requeue_interrupted(study)
+    assert study.trials[lost.number].state == optuna.trial.TrialState.RUNNING  # young: it may still beat
+    time.sleep(3.5)
+    study._storage.record_heartbeat(alive._trial_id)  # this one's worker is alive
+    studies._requeue_interrupted(study)
+    trials = study.trials
+    assert trials[lost.number].state == optuna.trial.TrialState.FAIL
+    assert trials[alive.number].state == optuna.trial.TrialState.RUNNING
+    retries = [t for t in trials if studies.retry_of(t) == lost.number]
+    assert len(retries) == 1 and retries[0].state == optuna.trial.TrialState.WAITING
+    assert retries[0].params == lost.params
+    studies._requeue_interrupted(study)  # noticed once, retried once
+    assert len([t for t in study.trials if studies.retry_of(t) == lost.number]) == 1
+
+
 @pytest.mark.parametrize("backend", ["sqlite", "postgres"])
 def test_a_stalled_worker_whose_trial_was_retried_drops_it_and_goes_on(backend, request, tmp_path, env) -> None:
     """Alive but silent past the grace period (a stopped process, a network partition): the
