@@ -23,6 +23,7 @@ from policies.train import success_estimate
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.design import Design
 from roach_design.core.errors import UserError
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.sim.sampling import Sampler
 
 FINETUNE_LOG = "finetune_log.json"
@@ -51,7 +52,7 @@ def _task_meta(task: FineTuneTask) -> dict[str, Any]:
 
 
 def fine_tune(policy_dir: str | Path, design: Design, task: FineTuneTask, out_dir: str | Path | None = None,
-              workers: int = 2, sampler: Sampler | None = None,
+              workers: int = SAMPLING_WORKERS, sampler: Sampler | None = None,
               report: Callable[[int, dict[str, Any]], None] | None = None,
               after_iteration: Callable[[int, TRPO], None] | None = None) -> tuple[TRPO, list[dict[str, Any]]]:
     """A short TRPO run from a checkpoint on ``design`` (the search's inner loop).

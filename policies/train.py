@@ -18,6 +18,7 @@ from policies.curriculum import Stage, check_stage_name, load_curriculum, with_i
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.design import Design
 from roach_design.core.errors import OptionError
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import ACTOR_STREAM, DESIGN_STREAM, path_seed, stream_rng
 from roach_design.core.task import apply_obstacle
 from roach_design.sim.design_space import draw_design
@@ -127,7 +128,7 @@ class NoisyTeacher:
 
 
 def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config: TRPOConfig | None = None,
-               workers: int = 2, base_design: Design | None = None,
+               workers: int = SAMPLING_WORKERS, base_design: Design | None = None,
                progress: Callable[[dict[str, Any]], None] | None = None, init: str | Path | None = None,
                stop_after: str | None = None, start_at: str | None = None,
                iterations: dict[str, int] | None = None) -> Path:

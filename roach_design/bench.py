@@ -20,6 +20,7 @@ from policies.networks import GaussianMLPPolicy, PolicySnapshot, RunningNorm
 from policies.trpo import TRPO, LocalSampler, TRPOConfig
 from roach_design.core.design import Design, read_toml
 from roach_design.core.errors import SpecError, UserError
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
 from roach_design.evaluation.evaluate import evaluate, paired
 from roach_design.evaluation.stats import wilson_interval
@@ -34,7 +35,7 @@ RATIO_TARGET = 0.8  # env sampling against bare mj_step on the same cores
 BATCH_TARGET_S = 3.5  # one TRPO batch on 2 cores
 
 
-def bench_sim(n_actions: int = TRPOConfig.batch_actions, workers: int = 2, seed: int = 0,
+def bench_sim(n_actions: int = TRPOConfig.batch_actions, workers: int = SAMPLING_WORKERS, seed: int = 0,
               design: Design | None = None) -> dict[str, Any]:
     """Raw mj_step throughput vs the environment's, policy in the loop, same model and cores."""
     torch.manual_seed(seed)
@@ -62,7 +63,7 @@ def bench_sim(n_actions: int = TRPOConfig.batch_actions, workers: int = 2, seed:
     }
 
 
-def bench_trpo(workers: int = 2, seed: int = 0) -> dict[str, Any]:
+def bench_trpo(workers: int = SAMPLING_WORKERS, seed: int = 0) -> dict[str, Any]:
     """One paper-sized iteration on the environment: where the time goes."""
     torch.set_num_threads(1)
     algo = checkpoint.robot_trpo(TRPOConfig(seed=seed))
@@ -193,7 +194,7 @@ def load_panel(path: str | Path) -> list[tuple[str, Design]]:
 
 
 def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, seed: int = 0,
-                   workers: int = 2) -> dict[str, Any]:
+                   workers: int = SAMPLING_WORKERS) -> dict[str, Any]:
     """Zero-shot vs fine-tuned (exactly a trial's fine-tune) on each panel design, paired on the
     same episodes: the difference, its interval, McNemar's p, and the seconds per fine-tune."""
 

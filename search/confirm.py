@@ -17,6 +17,7 @@ from typing import Any
 import optuna
 import pyarrow as pa
 
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
 from roach_design.evaluation.evaluate import evaluate
 from roach_design.evaluation.stats import paired_difference, wilson_interval
@@ -36,7 +37,7 @@ def eval_seed(spec: StudySpec, j: int) -> int:
     return path_seed(spec.confirm_seed, j) % (2**31)
 
 
-def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampling_workers: int = 2,
+def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampling_workers: int = SAMPLING_WORKERS,
                    on_stage: Any = None) -> dict[str, Any]:
     """Fine-tune ``params``'s design with each confirmation seed and evaluate it on fresh seeds."""
     # lazy: torch only where the confirmation trains, so `study status` can read its summary without it
@@ -97,7 +98,7 @@ def candidates(study: optuna.Study, spec: StudySpec) -> list[optuna.trial.Frozen
     return base[:1] + top
 
 
-def run_confirmation(study: optuna.Study, spec: StudySpec, run_dir: Path, sampling_workers: int = 2,
+def run_confirmation(study: optuna.Study, spec: StudySpec, run_dir: Path, sampling_workers: int = SAMPLING_WORKERS,
                      on_stage: Any = None) -> dict[str, Any]:
     """Confirm what is not confirmed yet; store each design's result and the comparison."""
     done = dict(study.user_attrs.get(CONFIRM_ATTR, {}))

@@ -14,6 +14,7 @@ from optuna_dashboard import save_note
 
 from mjcf_builder.export import export_design
 from roach_design.core.errors import DesignError, StudyError, UserError
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.evaluation.evaluate import episodes_table, evaluate
 from roach_design.sim.sampling import Sampler
 from roach_design.sim.tasks import env_config_for
@@ -74,8 +75,8 @@ def trial_note(s: dict[str, Any], seed: int, timings: dict[str, float]) -> str:
 
 
 class Objective:
-    def __init__(self, spec: StudySpec, run_dir: str | Path, sampling_workers: int = 2, worker_id: str = "main",
-                 on_stage: Callable[[int, str], None] | None = None) -> None:
+    def __init__(self, spec: StudySpec, run_dir: str | Path, sampling_workers: int = SAMPLING_WORKERS,
+                 worker_id: str = "main", on_stage: Callable[[int, str], None] | None = None) -> None:
         self.spec, self.run_dir = spec, Path(run_dir)
         self.sampling_workers, self.worker_id = sampling_workers, worker_id
         self.store = ResultStore(self.run_dir / "results")

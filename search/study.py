@@ -21,6 +21,7 @@ import optuna
 
 from mjcf_builder.export import export_design
 from roach_design.core.errors import StudyError, UserError
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.process import die_with_parent
 from search.confirm import run_confirmation
 from search.confirm import summary as confirmation_summary
@@ -275,7 +276,7 @@ def _worker_main(name: str, storage: str | None, n_trials: int, timeout: float |
 
 
 def run(name: str, n_trials: int, workers: int = 1, timeout: float | None = None, storage: str | None = None,
-        progress: Any = None, sampling_workers: int = 2) -> optuna.Study:
+        progress: Any = None, sampling_workers: int = SAMPLING_WORKERS) -> optuna.Study:
     """Run trials. One worker: trials in turn, each sampling on both cores. K workers: K
     processes, each running whole trials in-process, sharing the study's storage."""
     study, _ = load(name, storage)  # fail early on a bad name or storage
@@ -314,7 +315,8 @@ def _join_all(procs: list[Any]) -> None:
                                  "workers that finish their trials (its error is printed above)")
 
 
-def confirm(name: str, storage: str | None = None, sampling_workers: int = 2, on_stage: Any = None) -> dict[str, Any]:
+def confirm(name: str, storage: str | None = None, sampling_workers: int = SAMPLING_WORKERS,
+            on_stage: Any = None) -> dict[str, Any]:
     """Confirm the top-k screened designs and the baseline on fresh seeds (see search.confirm)."""
     study, spec = load(name, storage)
     _check_base_policy(spec)

@@ -222,6 +222,8 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
     CliRunner().invoke(main, ["study", "create", "ok", "--spec", str(spec)], catch_exceptions=False)
     for args in (["study", "run", "ok", "--trials", "0"], ["study", "run", "ok", "--trials", "1", "--workers", "0"],
                  ["study", "run", "ok", "--trials", "1", "--timeout", "nan"],
+                 ["study", "run", "ok", "--trials", "1", "--sampling-workers", "-1"],
+                 ["study", "run", "ok", "--trials", "2", "--workers", "2", "--sampling-workers", "2"],
                  ["study", "dashboard", "ok", "--port", "0"], ["study", "dashboard", "ok", "--port", "70000"],
                  ["study", "status", "no-such-study"], ["study", "status", "bad name!"],
                  ["study", "export-best", "ok", "--out", str(a_file)],

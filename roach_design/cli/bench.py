@@ -26,6 +26,7 @@ from roach_design.bench import (
     load_panel,
 )
 from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.machine import machine
 from search.spec import load_spec
 
@@ -43,7 +44,7 @@ def bench() -> None:
 @bench.command("sim")
 @click.option("--actions", default=TRPOConfig.batch_actions, show_default=True, type=BATCH,
               help="actions in the sampled batch")
-@click.option("--workers", default=2, show_default=True, type=WORKERS, help="worker processes")
+@click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS, help="worker processes")
 @click.option("--seed", default=0, show_default=True, type=SEED)
 @click.option("--json", "as_json", is_flag=True, help="print one JSON object")
 def bench_sim_cmd(actions: int, workers: int, seed: int, as_json: bool) -> None:
@@ -60,7 +61,7 @@ def bench_sim_cmd(actions: int, workers: int, seed: int, as_json: bool) -> None:
 
 
 @bench.command("trpo")
-@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--seed", default=0, show_default=True, type=SEED)
 @click.option("--gym", "gym_id", default=None, help="a Gymnasium task, e.g. InvertedDoublePendulum-v5: "
               "this TRPO beside sb3-contrib's (pip install '.[peer]')")
@@ -116,7 +117,7 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
 @click.option("--policy", "policy_dir", default="policies/base", show_default=True, type=click.Path())
 @click.option("--episodes", default=200, show_default=True, type=EPISODES)
 @click.option("--seed", default=0, show_default=True, type=SEED)
-@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--json", "as_json", is_flag=True)
 def bench_finetune_cmd(panel, policy_dir, episodes, seed, workers, as_json) -> None:
     """Does the per-design fine-tune help? Zero-shot vs fine-tuned on a panel of designs, paired."""

@@ -20,6 +20,7 @@ from roach_design.cli.common import (
     obstacle_option,
     out_dir_option,
 )
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.machine import machine
 from roach_design.core.task import PAPER_BACK_START_XY_M, obstacle_name
 from roach_design.evaluation.evaluate import (
@@ -46,7 +47,7 @@ from roach_design.evaluation.evaluate import (
 @click.option("--episodes", default=DEFAULT_EPISODES, show_default=True, type=EPISODES)
 @click.option("--horizon", type=HORIZON, default=None, help="seconds (default 30 full, 10 I, 15 II/III)")
 @click.option("--seed", default=DEFAULT_SEED, show_default=True, type=SEED)
-@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @out_dir_option(required=False, help="folder for the results")
 @click.option("--json", "as_json", is_flag=True, help="print the summary as JSON")
 def evaluate_cmd(ctx, policy_dir, controller, design_path, scenario, obstacle, start_x, start_y, episodes, horizon,
@@ -86,7 +87,7 @@ def _batch_options(f):
         click.option("--episodes", default=DEFAULT_EPISODES, show_default=True, type=EPISODES,
                      help="episodes per obstacle or position"),
         click.option("--seed", default=DEFAULT_SEED, show_default=True, type=SEED),
-        click.option("--workers", default=2, show_default=True, type=WORKERS),
+        click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS),
         out_dir_option(),
     ]):
         f = opt(f)
@@ -113,7 +114,7 @@ def evaluate_table_cmd(policy_dir, controller, design_path, episodes, seed, work
 @click.option("--episodes", default=200, show_default=True, type=EPISODES, help="episodes per seed")
 @click.option("--seed", "seeds", default=(DEFAULT_SEED,), show_default=True, type=SEED, multiple=True,
               help="repeat to pool seeds: --seed 0 --seed 1 --seed 2 (each seed's episodes are distinct)")
-@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--json", "as_json", is_flag=True)
 def evaluate_compare_cmd(policy_dir, against_dir, design_path, scenario, obstacle, episodes, seeds, workers,
                          as_json) -> None:

@@ -10,6 +10,8 @@ import optuna
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from roach_design.cli.common import PORT, SECONDS, TRIAL_WORKERS, TRIALS, WORKERS, Finite, out_dir_option
+from roach_design.core.errors import OptionError
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.evaluation.stats import verdict as paired_verdict
 from search.report import report
 from search.study import confirm, create, dashboard, export_best, run, run_dir, status, worker
@@ -78,36 +80,46 @@ def _stopped(name: str, storage: str | None) -> None:
 @click.option("--storage", default=None)
 @click.option("--confirm/--no-confirm", "do_confirm", default=True, show_default=True,
               help="end by confirming the top designs and the baseline on fresh seeds")
-def study_run(name, n_trials, workers, timeout, storage, do_confirm) -> None:
+@click.option("--sampling-workers", default=None, type=WORKERS,
+              help=f"sampling processes per trial and confirmation (default {SAMPLING_WORKERS}; 0: in-process; "
+                   "with --workers above 1 each trial samples in its own process)")
+def study_run(name, n_trials, workers, timeout, storage, do_confirm, sampling_workers) -> None:
     """Run trials with a live progress display, then confirm; resumes a study where it stopped."""
+    if workers > 1 and sampling_workers:
+        raise OptionError("--sampling-workers", sampling_workers,
+                          f"0 or none with --workers {workers} (each trial process samples in itself)")
+    sampling = SAMPLING_WORKERS if sampling_workers is None else sampling_workers
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # the progress display reports each trial
     prog = _Progress(n_trials) if workers <= 1 else None
     try:
         if prog:
             with prog.progress:
-                run(name, n_trials, workers, timeout, storage, prog)
+                run(name, n_trials, workers, timeout, storage, prog, sampling)
         else:
-            run(name, n_trials, workers, timeout, storage)
+            run(name, n_trials, workers, timeout, storage, sampling_workers=sampling)
         if do_confirm:
-            _confirm(name, storage)
+            _confirm(name, storage, sampling)
     except KeyboardInterrupt:
         _stopped(name, storage)
     _print_status(name, storage, False)
 
 
-def _confirm(name: str, storage: str | None) -> None:
+def _confirm(name: str, storage: str | None, sampling_workers: int) -> None:
     with Progress(TextColumn("{task.description}"), TimeElapsedColumn(), transient=True) as p:
         task = p.add_task("confirming")
-        confirm(name, storage, on_stage=lambda n, s: p.update(task, description=f"confirming trial {n}: {s}"))
+        confirm(name, storage, sampling_workers,
+                on_stage=lambda n, s: p.update(task, description=f"confirming trial {n}: {s}"))
 
 
 @study.command("confirm")
 @click.argument("name")
 @click.option("--storage", default=None)
-def study_confirm(name, storage) -> None:
+@click.option("--sampling-workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS,
+              help="sampling processes per design (0: in-process)")
+def study_confirm(name, storage, sampling_workers) -> None:
     """Re-run the top designs and the baseline on fresh seeds and fine-tune seeds (spec [confirm])."""
     optuna.logging.set_verbosity(optuna.logging.ERROR)
-    _confirm(name, storage)
+    _confirm(name, storage, sampling_workers)
     _print_status(name, storage, False)
 
 

@@ -25,6 +25,7 @@ from roach_design.cli.common import (
     load_design,
 )
 from roach_design.core.errors import OptionError
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.evaluation.selection import VALIDATION_EPISODES, select_stage
 from roach_design.sim.tasks import SCENARIO_STARTS
 
@@ -48,7 +49,7 @@ def _stage_iterations(items: tuple[str, ...]) -> dict[str, int]:
 @click.option("--curriculum", type=click.Path(dir_okay=False), default=None, help="curriculum TOML")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
 @click.option("--seed", default=TRPOConfig.seed, show_default=True, type=SEED)
-@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--batch", "batch_actions", default=TRPOConfig.batch_actions, show_default=True, type=BATCH,
               help="actions per TRPO batch")
 @click.option("--init-log-std", default=TRPOConfig.init_log_std, show_default=True, type=Finite(-10.0, 2.0))
@@ -100,7 +101,7 @@ def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_s
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="a train base folder")
 @click.option("--curriculum", type=click.Path(dir_okay=False), default=None)
 @click.option("--episodes", default=VALIDATION_EPISODES, show_default=True, type=EPISODES)
-@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 def train_select_cmd(out_dir, curriculum, episodes, workers) -> None:
     """Keep the stage whose policy climbs best on validation episodes (run by train base)."""
     stages = load_curriculum(curriculum)
@@ -123,7 +124,7 @@ def train_select_cmd(out_dir, curriculum, episodes, workers) -> None:
 @click.option("--seed", default=FineTuneTask.seed, show_default=True, type=SEED)
 @click.option("--max-kl", default=FineTuneTask.max_kl, show_default=True, type=Finite(0.0, 1.0, low_open=True),
               help="trust region of each fine-tune step (mean KL)")
-@click.option("--workers", default=2, show_default=True, type=WORKERS)
+@click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
 def train_finetune_cmd(policy_dir, design_path, iterations, batch_actions, scenario, horizon_s, seed, max_kl, workers,
                        out_dir) -> None:

@@ -13,4 +13,5 @@ MAX_BATCH_ACTIONS = 1_000_000  # actions per TRPO batch (about 0.5 GB of rollout
 MAX_ITERATIONS = 100_000  # TRPO iterations of one fine-tune or stage
 MAX_HORIZON_S = 600.0  # seconds per episode; the paper's episodes are 10 to 30 s
 MAX_WORKERS = 256  # processes on one machine
+SAMPLING_WORKERS = 2  # sampling processes a run starts unless told otherwise: the 2 cores it was built on
 MAX_TRIALS = 1_000_000  # trials of one 'study run'

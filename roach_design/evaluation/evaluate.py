@@ -18,6 +18,7 @@ import pyarrow.parquet as pq
 
 from roach_design.core.design import Design
 from roach_design.core.errors import OptionError
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.machine import machine
 from roach_design.core.seeding import path_seed
 from roach_design.core.task import apply_obstacle, obstacle_name
@@ -123,7 +124,7 @@ def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
 
 def evaluate(actor: Actor, design: Design, scenario: str = "II", episodes: int = DEFAULT_EPISODES,
              seed: int = DEFAULT_SEED, horizon_s: float | None = None, start_xy: tuple[float, float] | None = None,
-             workers: int = 2, sampler: Sampler | None = None,
+             workers: int = SAMPLING_WORKERS, sampler: Sampler | None = None,
              conditions: list[Design] | None = None,
              randomize: tuple[tuple[str, float, float], ...] = ()) -> EvalResult:
     """Episode ``i`` starts from ``path_seed(seed, i)``; the obstacle is the design's own.
@@ -230,7 +231,7 @@ UNRESOLVED = ("(horizon)", "unresolved")  # the table's last row: episodes that 
 
 
 def evaluate_table(actor: Actor, design: Design, episodes: int, seed: int, out_dir: str | FsPath,
-                   workers: int = 2, horizon_s: float = TABLE_HORIZON_S) -> dict[str, Any]:
+                   workers: int = SAMPLING_WORKERS, horizon_s: float = TABLE_HORIZON_S) -> dict[str, Any]:
     """Primitive II+III on the paper's eight obstacles; Markdown and CSV beside the paper."""
     out = FsPath(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -276,7 +277,8 @@ def evaluate_table(actor: Actor, design: Design, episodes: int, seed: int, out_d
 
 
 def primitive_i_map(actor: Actor, design: Design, episodes: int, seed: int, out_dir: str | FsPath,
-                    workers: int = 2, positions: list[tuple[float, float]] | None = None) -> list[dict[str, float]]:
+                    workers: int = SAMPLING_WORKERS,
+                    positions: list[tuple[float, float]] | None = None) -> list[dict[str, float]]:
     """Figure 4.2: P(magnets engage within 10 s) for back-robot starts around the front robot."""
     positions = positions or [(x, y) for x in (-0.15, -0.2, -0.3, -0.4) for y in (-0.05, 0.0, 0.05)]
     points = []

@@ -12,6 +12,7 @@ from typing import Any
 from policies import checkpoint
 from policies.curriculum import Stage, load_curriculum
 from roach_design.core.design import Design
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.evaluation.evaluate import evaluate
 from roach_design.sim.sampling import Sampler
 
@@ -20,7 +21,8 @@ VALIDATION_EPISODES = 40
 
 
 def select_stage(out_dir: str | Path, stages: list[Stage] | None = None, base_design: Design | None = None,
-                 episodes: int = VALIDATION_EPISODES, seed: int = VALIDATION_SEED, workers: int = 2) -> dict[str, Any]:
+                 episodes: int = VALIDATION_EPISODES, seed: int = VALIDATION_SEED,
+                 workers: int = SAMPLING_WORKERS) -> dict[str, Any]:
     """Score each stage on the last stage's task (full start, 30 s); keep the best.
 
     The checkpoint in ``out_dir`` becomes the selected stage's policy with that stage's

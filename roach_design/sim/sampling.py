@@ -21,6 +21,7 @@ import numpy as np
 from mjcf_builder.scene import compile_model
 from roach_design.core.design import Design
 from roach_design.core.errors import UserError
+from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.process import die_with_parent
 from roach_design.core.seeding import path_seed
 from roach_design.sim.env import FRAME_SKIP, ClimbEnv, EnvConfig
@@ -183,7 +184,7 @@ class Sampler:
     tests and for callers that are already one of many processes.
     """
 
-    def __init__(self, design: Design, config: EnvConfig | None = None, n_workers: int = 2,
+    def __init__(self, design: Design, config: EnvConfig | None = None, n_workers: int = SAMPLING_WORKERS,
                  conditions: list[Design] | None = None) -> None:
         """``conditions``: the designs a TRPO batch is spread over (a design in several arenas);
         default: ``design`` alone."""
