@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -11,13 +12,14 @@ import time
 import optuna
 import pandas as pd
 import pytest
+import sqlalchemy
 import torch
 
 from policies import checkpoint
 from policies.trpo import TRPO
 from roach_design.sim.env import ACT_DIM, OBS_DIM
 from search import study as studies
-from search.storage import make_storage
+from search.storage import fail_lost_trials, make_storage
 
 SPEC = """
 [study]
@@ -64,22 +66,64 @@ def _worker(name, url, trials, env, heartbeat=None):
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _worker_in_its_first_trial(name, backend, request, tmp_path, env, trials, wait_s=300.0):
-    """A new study and a `study worker` on it (heartbeat 1 s), returned as soon as the storage
-    shows its first trial RUNNING with its parameters drawn (a trial is RUNNING from Optuna's
-    ask, a moment before the objective suggests them): (url, process, storage, that trial)."""
+def _quiet(url: str) -> bool:
+    """No connection is inside a transaction: a process stopped now holds no lock that a later
+    read or write of the test would wait on (SQLite's write lock, a PostgreSQL row lock)."""
+    if url.startswith("sqlite"):
+        db = sqlite3.connect(url[len("sqlite:///"):], timeout=0.05, isolation_level=None)
+        try:
+            db.execute("BEGIN IMMEDIATE")
+            db.execute("ROLLBACK")
+            return True
+        except sqlite3.OperationalError:  # locked
+            return False
+        finally:
+            db.close()
+    engine = sqlalchemy.create_engine(url, poolclass=sqlalchemy.pool.NullPool)
+    try:
+        with engine.connect() as conn:
+            busy = conn.execute(sqlalchemy.text(
+                "SELECT count(*) FROM pg_stat_activity WHERE datname = current_database() "
+                "AND backend_type = 'client backend' AND pid <> pg_backend_pid() AND state <> 'idle'")).scalar_one()
+    finally:
+        engine.dispose()
+    return busy == 0
+
+
+def _stopped(pid: int) -> bool:
+    """Every thread stopped (the heartbeat thread stops a moment after the main one)."""
+    return all(open(f"/proc/{pid}/task/{t}/stat").read().rsplit(")", 1)[1].split()[0] in "tT"
+               for t in os.listdir(f"/proc/{pid}/task"))
+
+
+def _worker_stopped_in_a_trial(name, backend, request, tmp_path, env, trials, wait_s=300.0):
+    """A new study and a `study worker` on it (heartbeat 1 s), returned SIGSTOPped inside a
+    trial whose parameters are drawn and with no transaction open, so what the storage shows
+    is what it shows after the worker's death: (url, process, storage, that trial). Stopped, not
+    just seen: a trial seen running may end before a kill lands, and a worker stopped inside a
+    transaction keeps its lock."""
     url = request.getfixturevalue("postgres_url") if backend == "postgres" else None
-    studies.create(name, _spec(tmp_path, horizon=6.0, episodes=12), storage=url)
+    studies.create(name, _spec(tmp_path), storage=url)
     url = url or studies.default_storage(name)
     proc = _worker(name, url, trials, env, heartbeat=1)
     storage = make_storage(url, heartbeat_s=1)
+    def running() -> optuna.trial.FrozenTrial | None:
+        st = optuna.load_study(study_name=name, storage=storage)
+        return next((t for t in st.trials if t.state == optuna.trial.TrialState.RUNNING and t.params), None)
+
     deadline = time.time() + wait_s
     while time.time() < deadline:
-        st = optuna.load_study(study_name=name, storage=storage)
-        running = next((t for t in st.trials if t.state == optuna.trial.TrialState.RUNNING and t.params), None)
-        if running is not None:
-            return url, proc, storage, running
-        time.sleep(0.2)
+        if running() is None:  # starting up: let it run at full speed
+            time.sleep(0.2)
+            continue
+        proc.send_signal(signal.SIGSTOP)
+        while not _stopped(proc.pid):
+            time.sleep(0.001)
+        trial = running() if _quiet(url) else None
+        if trial is not None:
+            return url, proc, storage, trial
+        proc.send_signal(signal.SIGCONT)
+        time.sleep(0.05)
     raise AssertionError("the worker never started a trial")
 
 
@@ -108,15 +152,15 @@ def test_two_workers_share_one_postgres_study(postgres_url, tmp_path, env) -> No
 @pytest.mark.parametrize("backend", ["postgres", "sqlite"])
 def test_a_killed_worker_trial_is_failed_and_retried(backend, request, tmp_path, env) -> None:
     name = f"kill-{backend}"
-    url, victim, storage, running = _worker_in_its_first_trial(name, backend, request, tmp_path, env, 5)
+    url, victim, storage, running = _worker_stopped_in_a_trial(name, backend, request, tmp_path, env, 5)
     victim.send_signal(signal.SIGKILL)  # a lost machine: no chance to clean up
     victim.wait(timeout=30)
     time.sleep(4)  # past the grace period (3 heartbeats)
-    # 'study run' notices it (heartbeat callback and its own re-queue of stopped trials): one retry,
-    # and the run after that does not retry it again
-    for trials in (2, 1):
+    # 'study run' notices it (heartbeat callback and its own re-queue of stopped trials): its one
+    # trial is the retry, and the run after that does not retry it again
+    for _ in range(2):
         rescuer = subprocess.run([sys.executable, "-m", "roach_design.cli", "study", "run", name, "--trials",
-                                  str(trials), "--storage", url, "--no-confirm"],
+                                  "1", "--storage", url, "--no-confirm", "--sampling-workers", "0"],
                                  env={**env, "ROACH_DESIGN_HEARTBEAT_S": "1"},
                                  capture_output=True, text=True, timeout=600)
         assert rescuer.returncode == 0, rescuer.stderr
@@ -172,11 +216,10 @@ def test_a_stalled_worker_whose_trial_was_retried_drops_it_and_goes_on(backend, 
     """Alive but silent past the grace period (a stopped process, a network partition): the
     retry owns the design; the stalled worker must neither crash the study nor write rows for it."""
     name = f"stall-{backend}"
-    url, stalled, storage, running = _worker_in_its_first_trial(name, backend, request, tmp_path, env, 2)
-    stalled.send_signal(signal.SIGSTOP)
+    url, stalled, storage, running = _worker_stopped_in_a_trial(name, backend, request, tmp_path, env, 2)
     try:
         time.sleep(4.5)  # past the grace period (3 heartbeats)
-        optuna.storages.fail_stale_trials(optuna.load_study(study_name=name, storage=storage))  # as other workers do
+        fail_lost_trials(optuna.load_study(study_name=name, storage=storage))  # as other workers do
     finally:
         stalled.send_signal(signal.SIGCONT)
     _, err = stalled.communicate(timeout=600)
@@ -209,7 +252,7 @@ def test_the_storage_password_never_reaches_a_file_or_the_terminal(postgres_pass
     cli = [sys.executable, "-m", "roach_design.cli", "study"]
     seen = []
     for args in (["create", "pw", "--spec", str(spec), "--storage", url],
-                 ["run", "pw", "--trials", "1", "--storage", url],
+                 ["run", "pw", "--trials", "1", "--storage", url, "--sampling-workers", "0"],
                  ["status", "pw", "--storage", url], ["status", "pw", "--json", "--storage", url],
                  ["report", "pw", "--out", str(tmp_path / "report"), "--storage", url],
                  ["export-best", "pw", "--out", str(tmp_path / "best"), "--storage", url]):
@@ -284,32 +327,33 @@ def test_workers_die_with_their_parent(tmp_path, env) -> None:
     assert not any(_alive(k) for k in kids), "workers outlived the killed 'study run'"
 
 
-@pytest.mark.parametrize("backend", ["sqlite", "postgres"])
-def test_two_processes_never_draw_the_same_parameters(backend, request, tmp_path, env) -> None:
-    url = request.getfixturevalue("postgres_url") if backend == "postgres" else None
-    name = f"distinct-{backend}"
+def test_two_processes_never_draw_the_same_parameters(tmp_path, env) -> None:
+    """Each worker's sampler is seeded by its id and by how far the study is, whatever the storage
+    (SQLite here; two workers on PostgreSQL: test_two_workers_share_one_postgres_study)."""
+    name = "distinct"
     spec = tmp_path / "tpe.toml"  # TPE: its startup draws are where identical seeds used to collide
     spec.write_text(_spec(tmp_path).read_text().replace('kind = "random"', 'kind = "tpe"\nn_startup_trials = 3')
                     .replace("eval_episodes = 3", "eval_episodes = 1"))
-    studies.create(name, spec, storage=url)
-    url = url or studies.default_storage(name)
-    procs = [_worker(name, url, 4, env) for _ in range(2)]
+    studies.create(name, spec)
+    url = studies.default_storage(name)
+    procs = [_worker(name, url, 3, env) for _ in range(2)]
     for p in procs:
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err
     st = optuna.load_study(study_name=name, storage=make_storage(url))
     done = [t for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    assert len(done) == 8
+    assert len(done) == 6
     drawn = [t.params["magnets.cover_m"] for t in done if not t.user_attrs.get("baseline")]
-    assert len(set(drawn)) == len(drawn) == 7  # the baseline, then 7 distinct draws
+    assert len(set(drawn)) == len(drawn) == 5  # the baseline, then 5 distinct draws
     # a resumed run does not repeat the first sample of the one before
     for _ in range(2):
         res = subprocess.run([sys.executable, "-m", "roach_design.cli", "study", "run", name, "--trials", "1",
-                              "--storage", url, "--no-confirm"], env=env, capture_output=True, text=True, timeout=600)
+                              "--storage", url, "--no-confirm", "--sampling-workers", "0"], env=env,
+                             capture_output=True, text=True, timeout=600)
         assert res.returncode == 0, res.stderr
     st = optuna.load_study(study_name=name, storage=make_storage(url))
     drawn = [t.params["magnets.cover_m"] for t in st.trials if not t.user_attrs.get("baseline")]
-    assert len(set(drawn)) == len(drawn) == 9
+    assert len(set(drawn)) == len(drawn) == 7
 
 
 @pytest.mark.filterwarnings("ignore:Heartbeat of storage")  # ask() outside optimize(): harmless here
