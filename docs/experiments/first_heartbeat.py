@@ -7,8 +7,8 @@ study worker` on it, kills it (SIGKILL) the moment the storage shows a RUNNING t
 counts the killed trials that have no row in Optuna's heartbeat table: Optuna's
 ``fail_stale_trials`` never fails those. After the grace period it runs
 ``search.storage.fail_lost_trials`` (what every trial and every `study run` call) and
-counts how many of the killed trials are then FAIL with a retry queued. Runs in about 5 s
-per kill on 2 cores.
+counts how many of the killed trials are then FAIL with a retry queued. Runs in about 11 s
+per kill on 2 cores (SQLite keeps a first heartbeat to the whole second, so it waits 5 s).
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def one_kill(i: int) -> tuple[bool, bool]:
     db = sqlite3.connect(url[len("sqlite:///"):])
     unbeaten = db.execute("SELECT count(*) FROM trial_heartbeats").fetchone()[0] == 0
     db.close()
-    time.sleep(3.5)  # past the grace period (3 heartbeats)
+    time.sleep(5.0)  # past the grace period (3 heartbeats), on SQLite's whole-second clock
     study = optuna.load_study(study_name=name, storage=storage)
     fail_lost_trials(study)
     trials = study.trials
