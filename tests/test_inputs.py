@@ -223,12 +223,14 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
     for args in (["study", "run", "ok", "--trials", "0"], ["study", "run", "ok", "--trials", "1", "--workers", "0"],
                  ["study", "run", "ok", "--trials", "1", "--timeout", "nan"],
                  ["study", "run", "ok", "--trials", "1", "--sampling-workers", "-1"],
-                 ["study", "run", "ok", "--trials", "2", "--workers", "2", "--sampling-workers", "2"],
                  ["study", "dashboard", "ok", "--port", "0"], ["study", "dashboard", "ok", "--port", "70000"],
                  ["study", "status", "no-such-study"], ["study", "status", "bad name!"],
                  ["study", "export-best", "ok", "--out", str(a_file)],
                  ["study", "create", "ok", "--spec", str(spec)]):  # exists, no --load-if-exists
         _refused(args)
+    both = CliRunner().invoke(main, ["study", "run", "ok", "--trials", "2", "--workers", "2",
+                                     "--sampling-workers", "2"])  # each trial process samples in itself
+    assert both.exit_code == 2 and "'--sampling-workers' = 2" in both.output and "samples in itself" in both.output
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
