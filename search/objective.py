@@ -19,7 +19,6 @@ from roach_design.evaluation.evaluate import episodes_table, evaluate
 from roach_design.sim.sampling import Sampler
 from roach_design.sim.tasks import env_config_for
 from search.spec import StudySpec, secondary_value
-from search.storage import fail_lost_trials
 from search.store import ResultStore
 
 UNSTABLE_LIMIT = 0.5  # a design whose episodes blow up more often than this has failed
@@ -95,7 +94,6 @@ class Objective:
     def __call__(self, trial: optuna.Trial) -> float | tuple[float, float]:
         self.calls += 1
         self._current, self._raised = trial.number, None
-        fail_lost_trials(trial.study)  # Optuna checked heartbeats before its ask; this, the trials that never beat
         try:
             return self._run(trial)
         except optuna.exceptions.UpdateFinishedTrialError:  # the storage refused a write: no longer ours

@@ -10,7 +10,6 @@ no trial's rows are lost or written twice. SQLite and PostgreSQL behave the same
 
 from __future__ import annotations
 
-import copy
 import os
 import re
 import warnings
@@ -18,7 +17,9 @@ from datetime import datetime, timedelta
 
 import optuna
 import sqlalchemy
+import sqlalchemy.orm
 from optuna.storages import RDBStorage
+from optuna.storages._rdb import models as _models  # the heartbeat table, for _HeartbeatStorage
 
 from roach_design.core.errors import StudyError
 
@@ -85,6 +86,29 @@ def has_password(url: str) -> bool:
     return without_password(url) != url
 
 
+class _HeartbeatStorage(RDBStorage):
+    """Optuna's RDB storage, whose staleness check also counts a trial that never beat.
+
+    ``fail_stale_trials`` (which Optuna runs before every ask, and this project at every run's
+    start) judges a trial by its last heartbeat and skips one with none: a worker killed between
+    asking for a trial and its heartbeat thread's first write (milliseconds, longer while another
+    connection holds SQLite's lock) left the trial RUNNING for ever and never retried (CI saw it
+    once). Such a trial is stale once it started longer than the grace period ago; its start is
+    the asking worker's clock (Optuna writes it so), and a live trial failed by a skewed clock is
+    taken over like any stale one.
+    """
+
+    def _get_stale_trial_ids(self, study_id: int) -> list[int]:
+        stale = super()._get_stale_trial_ids(study_id)
+        trial = _models.TrialModel
+        unbeaten = sqlalchemy.select(trial).where(
+            trial.study_id == study_id, trial.state == optuna.trial.TrialState.RUNNING, ~trial.heartbeats.any())
+        grace, now = timedelta(seconds=self.grace_period or 2 * self.heartbeat_interval), datetime.now()
+        with sqlalchemy.orm.Session(self.engine) as session:  # the model's datetime_start is local, as a trial's
+            return stale + [t.trial_id for t in session.scalars(unbeaten)
+                            if t.datetime_start is not None and now - t.datetime_start > grace]
+
+
 def make_storage(url: str, heartbeat_s: float | None = None) -> optuna.storages.BaseStorage:
     beat = HEARTBEAT_S if heartbeat_s is None else heartbeat_s
     kwargs = {}
@@ -93,7 +117,7 @@ def make_storage(url: str, heartbeat_s: float | None = None) -> optuna.storages.
     elif url.startswith("postgresql"):
         kwargs["engine_kwargs"] = {"pool_pre_ping": True, "connect_args": {"connect_timeout": 5}}
     try:
-        storage = RDBStorage(url, heartbeat_interval=max(1, round(beat)), grace_period=max(2, round(3 * beat)),
+        storage = _HeartbeatStorage(url, heartbeat_interval=max(1, round(beat)), grace_period=max(2, round(3 * beat)),
                              heartbeat_stale_trial_callback=_Retry(max_retry=MAX_RETRY), **kwargs)
     except ModuleNotFoundError as exc:
         raise StudyError("--storage", redact(url),
@@ -104,46 +128,6 @@ def make_storage(url: str, heartbeat_s: float | None = None) -> optuna.storages.
     if url.startswith("sqlite"):
         _serialize_sqlite(storage.engine)
     return storage
-
-
-def fail_lost_trials(study: optuna.Study) -> None:
-    """Fail the RUNNING trials whose worker is gone, so that Optuna's retry callback reruns them.
-
-    Optuna's ``fail_stale_trials`` judges a trial by its last heartbeat, and a trial that never
-    beat is never stale: a worker killed between asking for a trial and its heartbeat thread's
-    first write (milliseconds, longer while another connection holds SQLite's lock) left the
-    trial RUNNING for ever and never retried (CI saw it once). Such a trial is failed once it
-    started longer than the grace period ago; its start time is the asking worker's clock (Optuna
-    writes it so), and a live trial failed by a skewed clock is taken over like any stale one.
-    """
-    optuna.storages.fail_stale_trials(study)
-    storage = study._storage  # Optuna wraps the RDBStorage in a cache; the heartbeat table is the RDB's
-    rdb = getattr(storage, "_backend", storage)
-    if not isinstance(rdb, RDBStorage) or rdb.heartbeat_interval is None:
-        return
-    grace = timedelta(seconds=rdb.grace_period or 2 * rdb.heartbeat_interval)
-    now = datetime.now()
-    old = [t.number for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
-           if t.datetime_start is not None and now - t.datetime_start > grace]
-    if not old:
-        return
-    study_id = storage.get_study_id_from_name(study.study_name)
-    ids = [storage.get_trial_id_from_study_id_trial_number(study_id, n) for n in old]
-    query = sqlalchemy.text("SELECT trial_id FROM trial_heartbeats WHERE trial_id IN :ids").bindparams(
-        sqlalchemy.bindparam("ids", expanding=True))
-    with rdb.engine.connect() as conn:
-        beaten = {row[0] for row in conn.execute(query, {"ids": ids})}
-    retry = storage.get_heartbeat_stale_trial_callback()
-    for trial_id in ids:
-        if trial_id in beaten:
-            continue  # Optuna's own check above judges it by its heartbeat
-        try:
-            if not storage.set_trial_state_values(trial_id, state=optuna.trial.TrialState.FAIL):
-                continue
-        except optuna.exceptions.UpdateFinishedTrialError:  # another worker failed it first
-            continue
-        if retry is not None:
-            retry(study, copy.deepcopy(storage.get_trial(trial_id)))
 
 
 def _serialize_sqlite(engine: sqlalchemy.engine.Engine) -> None:

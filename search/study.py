@@ -27,7 +27,7 @@ from search.confirm import run_confirmation
 from search.confirm import summary as confirmation_summary
 from search.objective import Objective, TrialFailed, TrialTakenOver, trial_dir
 from search.spec import StudySpec, load_spec, parse_spec
-from search.storage import STORAGE_ENV, fail_lost_trials, make_storage, redact, without_password
+from search.storage import STORAGE_ENV, make_storage, redact, without_password
 
 RUNS_ENV = "ROACH_DESIGN_RUNS"
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -241,7 +241,7 @@ def _requeue_interrupted(study: optuna.Study) -> None:
     the FAIL trials that neither it nor an earlier run retried, and that are not retries
     themselves, so no design runs more than twice and none's reason is lost.
     """
-    fail_lost_trials(study)  # RUNNING trials whose worker is gone: the callback retries them now
+    optuna.storages.fail_stale_trials(study)  # RUNNING trials whose worker is gone: the callback retries them now
     trials = study.get_trials(deepcopy=False)
     retried = {retry_of(t) for t in trials} - {None}
     again = [t for t in trials if t.state == optuna.trial.TrialState.FAIL and t.params

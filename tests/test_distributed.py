@@ -19,7 +19,7 @@ from policies import checkpoint
 from policies.trpo import TRPO
 from roach_design.sim.env import ACT_DIM, OBS_DIM
 from search import study as studies
-from search.storage import fail_lost_trials, make_storage
+from search.storage import make_storage
 
 SPEC = """
 [study]
@@ -219,7 +219,7 @@ def test_a_stalled_worker_whose_trial_was_retried_drops_it_and_goes_on(backend, 
     url, stalled, storage, running = _worker_stopped_in_a_trial(name, backend, request, tmp_path, env, 2)
     try:
         time.sleep(4.5)  # past the grace period (3 heartbeats)
-        fail_lost_trials(optuna.load_study(study_name=name, storage=storage))  # as other workers do
+        optuna.storages.fail_stale_trials(optuna.load_study(study_name=name, storage=storage))  # as other workers do
     finally:
         stalled.send_signal(signal.SIGCONT)
     _, err = stalled.communicate(timeout=600)

@@ -6,7 +6,7 @@ creates the quickstart study on SQLite N times (studies/quickstart.toml, 1 s hea
 study worker` on it, kills it (SIGKILL) the moment the storage shows a RUNNING trial, and
 counts the killed trials that have no row in Optuna's heartbeat table: Optuna's
 ``fail_stale_trials`` never fails those. After the grace period it runs
-``search.storage.fail_lost_trials`` (what every trial and every `study run` call) and
+Optuna's ``fail_stale_trials`` on the project's storage (as every trial and every `study run` do) and
 counts how many of the killed trials are then FAIL with a retry queued. Runs in about 11 s
 per kill on 2 cores (SQLite keeps a first heartbeat to the whole second, so it waits 5 s).
 """
@@ -25,13 +25,13 @@ from pathlib import Path
 import optuna
 
 from search import study as studies
-from search.storage import fail_lost_trials, make_storage
+from search.storage import make_storage
 
 SPEC = Path(__file__).resolve().parents[2] / "studies" / "quickstart.toml"  # killed at once: its size no matter
 
 
 def one_kill(i: int) -> tuple[bool, bool]:
-    """(the killed trial had no heartbeat, fail_lost_trials failed it and queued its retry)."""
+    """(the killed trial had no heartbeat, the next staleness check failed it and queued its retry)."""
     name = f"kill{i}"
     studies.create(name, SPEC)
     url = studies.default_storage(name)
@@ -52,7 +52,7 @@ def one_kill(i: int) -> tuple[bool, bool]:
     db.close()
     time.sleep(5.0)  # past the grace period (3 heartbeats), on SQLite's whole-second clock
     study = optuna.load_study(study_name=name, storage=storage)
-    fail_lost_trials(study)
+    optuna.storages.fail_stale_trials(study)
     trials = study.trials
     retried = trials[running.number].state == optuna.trial.TrialState.FAIL and any(
         studies.retry_of(t) == running.number for t in trials)
@@ -66,7 +66,7 @@ def main(n: int) -> None:
     results = [one_kill(i) for i in range(n)]
     unbeaten = sum(u for u, _ in results)
     print(f"{n} workers killed at their first RUNNING trial: {unbeaten} left the trial with no heartbeat")
-    print(f"failed and retried by fail_lost_trials after the grace period: {sum(r for _, r in results)} of {n} "
+    print(f"failed and retried by the next staleness check after the grace period: {sum(r for _, r in results)} of {n} "
           f"({sum(r for u, r in results if u)} of the {unbeaten} with no heartbeat)")
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 
@@ -92,11 +93,8 @@ def study_run(name, n_trials, workers, timeout, storage, do_confirm, sampling_wo
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # the progress display reports each trial
     prog = _Progress(n_trials) if workers <= 1 else None
     try:
-        if prog:
-            with prog.progress:
-                run(name, n_trials, workers, timeout, storage, prog, sampling)
-        else:
-            run(name, n_trials, workers, timeout, storage, sampling_workers=sampling)
+        with prog.progress if prog else contextlib.nullcontext():
+            run(name, n_trials, workers, timeout, storage, prog, sampling)
         if do_confirm:
             _confirm(name, storage, sampling)
     except KeyboardInterrupt:
