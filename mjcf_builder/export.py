@@ -18,7 +18,9 @@ from roach_design.core.design import Design
 from roach_design.core.materials import GRADES
 
 
-def export_design(design: Design, out_dir: str | Path) -> dict[str, Path]:
+def export_design(design: Design, out_dir: str | Path, evidence: list[str] | None = None) -> dict[str, Path]:
+    """``evidence``: Markdown lines on what the design was shown to do, from the layer that measured
+    it (a study's confirmation); the sheet carries them under its title, so they travel with it."""
     out = Path(out_dir)
     scene = Scene(design)
     xml_path = scene.export(out)
@@ -27,7 +29,7 @@ def export_design(design: Design, out_dir: str | Path) -> dict[str, Path]:
     model = mujoco.MjModel.from_xml_path(str(xml_path))
     views = draw_views(design, model, out / "views.png")
     sheet_path = out / "build_sheet.md"
-    sheet_path.write_text(build_sheet(design, model))
+    sheet_path.write_text(build_sheet(design, model, evidence))
     return {"scene": xml_path, "design": design_path, "build_sheet": sheet_path, "views": views}
 
 
@@ -65,7 +67,7 @@ def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
     ]
 
 
-def build_sheet(design: Design, model: mujoco.MjModel) -> str:
+def build_sheet(design: Design, model: mujoco.MjModel, evidence: list[str] | None = None) -> str:
     r, a = design.robot, design.arena
     front_mass = model.body_subtreemass[model.body(NAMES.chassis(FRONT)).id] * 1000
     slide = model.joint(NAMES.leg_slide(FRONT, "left", "front"))
@@ -84,6 +86,7 @@ def build_sheet(design: Design, model: mujoco.MjModel) -> str:
         "y left, z up, origin on the hip (crank) axis at mid-length. Values are read from the",
         "compiled MuJoCo model.",
         "",
+        *(list(evidence) + [""] if evidence else []),
         "## Robot (both robots identical)",
         "",
         "| quantity | value |",

@@ -20,12 +20,15 @@ import pyarrow as pa
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
 from roach_design.evaluation.evaluate import evaluate
-from roach_design.evaluation.stats import paired_difference, wilson_interval
+from roach_design.evaluation.stats import paired_difference, verdict, wilson_interval
 from roach_design.sim.sampling import Sampler
 from search.spec import StudySpec
 from search.store import _atomic_write
 
 CONFIRM_ATTR = "confirmations"  # study user attribute: design hash -> confirmation
+VERDICT_TEXT = {"better": "better than the baseline", "worse": "worse than the baseline",
+                "not distinguishable": "not distinguishable from the baseline"}
+NOT_SHOWN_WHY = "the paired interval includes 0, or McNemar's p is 0.05 or more"
 CONFIRM_SCHEMA = pa.schema([("trial", pa.int64()), ("design_hash", pa.string()), ("baseline", pa.bool_()),
                             ("finetune_seed", pa.int64()), ("episode", pa.int32()), ("seed", pa.uint64()),
                             ("success", pa.bool_()), ("outcome", pa.string())])
@@ -138,6 +141,66 @@ def summary(study: optuna.Study) -> dict[str, Any] | None:
                                   "mcnemar_p": p["mcnemar_p"]} for n, p in sorted(against.items())],
             "baseline": {k: v for k, v in base.items() if k not in strip},
             "improvement": paired["difference"], "improvement_ci95": paired["ci95"],
-            "mcnemar_p": paired["mcnemar_p"],
+            "mcnemar_p": paired["mcnemar_p"], "verdict": verdict(paired["ci95"], paired["mcnemar_p"]),
             "confirmed": [{k: v for k, v in c.items() if k not in strip}
                           for c in sorted(done.values(), key=lambda c: c["trial"])]}
+
+
+def budget_sentence(iterations: int | None, batch_actions: int | None) -> str:
+    """The confirmation's fine-tune budget (studies confirmed before it was recorded say nothing)."""
+    if iterations is None:
+        return ""
+    if iterations == 0:
+        return " Every design was confirmed zero-shot (the base policy, not fine-tuned)."
+    return (f" Every confirmed design, the baseline too, was fine-tuned {iterations} x {batch_actions:,} actions "
+            "per fine-tune seed.")
+
+
+def evidence_lines(s: dict[str, Any], records: dict[str, Any], study_name: str, finetune_seeds: int,
+                   role: str = "best") -> list[str]:
+    """What the confirmation showed, for the build sheet of an exported design (``role``: "best"
+    or "baseline"): its rate and the baseline's on the same fresh episodes, the paired difference
+    and its verdict, which of the fine-tuned policies ships beside it, and the command that
+    prints the numbers again. A builder reads the sheet, not the study, so it says whether the
+    design was shown better than the baseline or only scored higher inside the noise. ``s``: the
+    study's ``summary``; ``records``: its confirmations by design hash (with their episodes)."""
+    b, base = s["best"], s["baseline"]
+    this = base if role == "baseline" else b
+
+    def pct(x: float) -> str:
+        return f"{100 * x:.1f}%"
+
+    def row(label: str, c: dict[str, Any]) -> str:
+        return (f"| {label}, trial #{c['trial']} | {pct(c['success_rate'])} [{pct(c['ci95'][0])}, "
+                f"{pct(c['ci95'][1])}] | {c['episodes']} |")
+
+    lines = [f"## Evidence (study `{study_name}`, confirmed on fresh seeds)", "",
+             "| design | success [95% Wilson] | fresh episodes |", "| --- | --- | --- |"]
+    if b["baseline"]:
+        lines += [row("this design, the baseline", base), "",
+                  "No searched design scored above the baseline on the fresh episodes: this is the baseline design."]
+    else:
+        lo, hi = s["improvement_ci95"]
+        lines += [row("the best confirmed design" + (", this one" if role == "best" else ""), b),
+                  row("the baseline" + (", this one" if role == "baseline" else ""), base), "",
+                  f"Best minus baseline, paired on the same episodes: {100 * s['improvement']:+.1f} points "
+                  f"[{100 * lo:+.1f}, {100 * hi:+.1f}], McNemar p = {s['mcnemar_p']:.2g}: "
+                  f"**{VERDICT_TEXT[s['verdict']]}**"
+                  + (f" ({NOT_SHOWN_WHY})." if s["verdict"] == "not distinguishable" else ".")]
+        if s["verdict"] != "better":
+            lines.append("These episodes do not show the best design better than the baseline, so the "
+                         "baseline is exported beside it (`baseline/`)." if role == "best" else
+                         "The best confirmed design (the folder above this one) is not shown better than "
+                         "this design on these episodes.")
+    lines.append("")
+    budget = budget_sentence(this.get("finetune_iterations"), this.get("finetune_batch_actions")).strip()
+    if this.get("finetune_iterations"):
+        record = records[this["design_hash"]]
+        per = this["episodes"] // finetune_seeds
+        lines.append(f"{budget} The policy beside this sheet (`policy/`) is the fine-tune with the first of the "
+                     f"{finetune_seeds} fine-tune seeds; it climbed {sum(record['successes'][:per])} of its {per} "
+                     "episodes, the first of the confirmed ones.")
+    elif budget:
+        lines.append(budget)
+    lines.append(f"`roach-design study status {study_name}` prints these numbers from the study's storage.")
+    return lines

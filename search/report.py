@@ -18,8 +18,8 @@ import numpy as np  # noqa: E402
 import optuna  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from roach_design.evaluation.stats import verdict as paired_verdict  # noqa: E402
 from search import study as studies  # noqa: E402
+from search.confirm import NOT_SHOWN_WHY, VERDICT_TEXT, budget_sentence  # noqa: E402
 from search.objective import trial_dir  # noqa: E402
 from search.spec import secondary_value  # noqa: E402
 from search.store import ResultStore  # noqa: E402
@@ -143,16 +143,6 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
     return files
 
 
-def _confirm_budget(b: dict[str, Any]) -> str:
-    """The confirmation's fine-tune budget (studies confirmed before it was recorded say nothing)."""
-    if "confirmed_finetune_iterations" not in b:
-        return ""
-    if b["confirmed_finetune_iterations"] == 0:
-        return " Every design was confirmed zero-shot (the base policy, not fine-tuned)."
-    return (f" Every confirmed design, the baseline too, was fine-tuned {b['confirmed_finetune_iterations']} x "
-            f"{b['confirmed_finetune_batch_actions']:,} actions per fine-tune seed.")
-
-
 def _result_lines(name: str, storage: str | None) -> list[str]:
     """The result first: the confirmed best against the baseline on the same fresh episodes."""
     s = studies.status(name, storage)
@@ -163,15 +153,13 @@ def _result_lines(name: str, storage: str | None) -> list[str]:
         return [f"Not confirmed yet: the best screened design is trial #{b['trial']} at "
                 f"{b['screening_success_rate']:.1%}; screening is not a result ('study confirm {name}').", ""]
     d, base = s["improvement_ci95"], s["baseline"]
-    verdict = {"better": "better than the baseline", "worse": "worse than the baseline",
-               "not distinguishable": "not distinguishable from the baseline (the paired interval includes 0, "
-                                      "or McNemar's p is 0.05 or more)"}[paired_verdict(d, s["mcnemar_p"])]
+    verdict = VERDICT_TEXT[s["verdict"]] + (f" ({NOT_SHOWN_WHY})" if s["verdict"] == "not distinguishable" else "")
     lines = ["## Result (confirmed on fresh seeds)", "",
              f"Best confirmed design: trial #{b['trial']}{' (the baseline itself)' if b['is_baseline'] else ''}, "
              f"success {b['confirmed_success_rate']:.1%} (95% Wilson {b['confirmed_ci95'][0]:.1%} to "
              f"{b['confirmed_ci95'][1]:.1%}) over {b['confirmed_episodes']} episodes; baseline (trial "
              f"#{base['trial']}) {base['confirmed_success_rate']:.1%} on the same episodes."
-             + _confirm_budget(b),
+             + budget_sentence(b.get("confirmed_finetune_iterations"), b.get("confirmed_finetune_batch_actions")),
              "",
              ("**The baseline itself is the best confirmed design**: no searched design beat it on fresh seeds."
               if b["is_baseline"] else

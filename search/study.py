@@ -23,7 +23,7 @@ from mjcf_builder.export import export_design
 from roach_design.core.errors import StudyError, UserError
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.process import die_with_parent
-from search.confirm import run_confirmation
+from search.confirm import CONFIRM_ATTR, evidence_lines, run_confirmation
 from search.confirm import summary as confirmation_summary
 from search.objective import Objective, TrialFailed, TrialTakenOver, trial_dir
 from search.spec import StudySpec, load_spec, parse_spec
@@ -350,6 +350,7 @@ def status(name: str, storage: str | None = None) -> dict[str, Any]:
         out["improvement"] = confirmed["improvement"]
         out["improvement_ci95"] = confirmed["improvement_ci95"]
         out["mcnemar_p"] = confirmed["mcnemar_p"]
+        out["verdict"] = confirmed["verdict"]
         out["against_baseline"] = confirmed["against_baseline"]
         out["confirmed"] = [{"trial": c["trial"], "baseline": c["baseline"], "success_rate": c["success_rate"],
                              "ci95": c["ci95"], "screening_success_rate": c["screening_success_rate"]}
@@ -385,27 +386,35 @@ def _best_trials(study: optuna.Study, spec: StudySpec) -> list[optuna.trial.Froz
 
 def export_best(name: str, out_dir: str | Path, storage: str | None = None) -> list[Path]:
     """The best confirmed design (and, with a cost objective, each Pareto-optimal screened one):
-    MJCF, design, build sheet, policy, evaluation. Everything is checked before anything is written."""
+    MJCF, design, build sheet, policy, evaluation. When the best is not shown better than the
+    baseline, the baseline goes beside it (``baseline/``): the builder gets both, and the sheets
+    say that the evidence does not separate them. Everything is checked before anything is written."""
     study, spec = load(name, storage)
     confirmed = confirmation_summary(study)
     if confirmed is None:
         raise StudyError("NAME", name, "a confirmed study ('study confirm NAME' first: screening alone is not a "
                                        "result)")
     out = Path(out_dir)
-    best_c = confirmed["best"]
+    best_c, base_c = confirmed["best"], confirmed["baseline"]
+    records = study.user_attrs[CONFIRM_ATTR]
+    comparison = {k: confirmed[k] for k in ("improvement", "improvement_ci95", "mcnemar_p", "verdict")}
     jobs = [(out, spec.design(best_c["params"]), Path(best_c["policy"]),
-             {"confirmed": best_c, "baseline": confirmed["baseline"], "improvement": confirmed["improvement"],
-              "improvement_ci95": confirmed["improvement_ci95"], "mcnemar_p": confirmed["mcnemar_p"]})]
+             {"confirmed": best_c, "baseline": base_c, **comparison},
+             evidence_lines(confirmed, records, name, spec.confirm_finetune_seeds, "best"))]
+    if not best_c["baseline"] and confirmed["verdict"] != "better":
+        jobs.append((out / "baseline", spec.design(base_c["params"]), Path(base_c["policy"]),
+                     {"confirmed": base_c, "best": best_c, **comparison},
+                     evidence_lines(confirmed, records, name, spec.confirm_finetune_seeds, "baseline")))
     for t in _best_trials(study, spec) if len(spec.directions) > 1 else []:
         jobs.append((out / "pareto" / f"trial-{t.number:06d}", spec.design(dict(t.params)),
                      trial_dir(run_dir(name), t.number) / "policy",
-                     {"trial": t.number, "values": t.values, **t.user_attrs}))
-    for _, _, src, _ in jobs:
+                     {"trial": t.number, "values": t.values, **t.user_attrs}, None))
+    for _, _, src, _, _ in jobs:
         if not (src / "weights.npz").is_file():
             raise StudyError("NAME", name, f"a study that keeps the policies it exports ({src} is missing; the "
                                            "design alone: 'export-mjcf' with its parameters)")
-    for folder, design, src, evaluation in jobs:
-        export_design(spec.conditions(design)[0], folder)
+    for folder, design, src, evaluation, evidence in jobs:
+        export_design(spec.conditions(design)[0], folder, evidence)
         shutil.copytree(src, folder / "policy", dirs_exist_ok=True)
         (folder / "evaluation.json").write_text(json.dumps(evaluation, indent=2, default=str) + "\n")
     return [j[0] for j in jobs]

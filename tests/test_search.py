@@ -337,6 +337,48 @@ def test_export_best_refuses_when_the_policy_is_gone(tiny_study, tmp_path) -> No
     assert not (tmp_path / "best").exists()
 
 
+def test_the_exported_sheet_says_whether_the_best_was_shown_better_than_the_baseline(tiny_study, tmp_path) -> None:
+    """A builder reads the build sheet, not the study: it carries the confirmed rates, the paired
+    difference and its verdict; a best design inside the noise is exported with the baseline
+    beside it, a best design shown better alone. The confirmed episodes are rewritten here to
+    the two cases (the tiny study's own policies climb nothing)."""
+    from search.confirm import CONFIRM_ATTR
+
+    studies.create("ev", tiny_study)
+    studies.run("ev", 4, sampling_workers=0)
+    studies.confirm("ev", sampling_workers=0)
+    study, _ = studies.load("ev")
+    records = dict(study.user_attrs[CONFIRM_ATTR])
+    (base_hash,) = [h for h, r in records.items() if r["baseline"]]
+    (best_hash,) = [h for h, r in records.items() if not r["baseline"]]
+
+    def rewrite(best: list[bool], base: list[bool]) -> None:
+        for h, ok in ((best_hash, best), (base_hash, base)):
+            records[h] = {**records[h], "successes": ok, "episodes": len(ok), "success_rate": sum(ok) / len(ok),
+                          "ci95": [0.0, 1.0]}
+        study.set_user_attr(CONFIRM_ATTR, records)
+
+    rewrite([True] * 6 + [False] * 4 + [True] * 5 + [False] * 5, [True] * 9 + [False] * 11)  # +10 points: noise
+    out = tmp_path / "close"
+    assert studies.export_best("ev", out) == [out, out / "baseline"]
+    sheet = (out / "build_sheet.md").read_text()
+    assert "**not distinguishable from the baseline**" in sheet and "+10.0 points" in sheet
+    assert "`baseline/`" in sheet and "it climbed 6 of its 10 episodes" in sheet  # the first fine-tune's half
+    evaluation = json.loads((out / "evaluation.json").read_text())
+    assert evaluation["verdict"] == "not distinguishable" and evaluation["confirmed"]["trial"] != 0
+    assert json.loads((out / "baseline" / "evaluation.json").read_text())["confirmed"]["trial"] == 0
+    assert Design.load(out / "baseline" / "design.toml") == load_spec(tiny_study).design(
+        load_spec(tiny_study).baseline_params())
+    assert "not shown better than this design" in (out / "baseline" / "build_sheet.md").read_text()
+
+    rewrite([True] * 20, [False] * 20)  # 20 discordant pairs, all one way
+    out = tmp_path / "shown"
+    assert studies.export_best("ev", out) == [out]
+    sheet = (out / "build_sheet.md").read_text()
+    assert "**better than the baseline**" in sheet and "+100.0 points" in sheet and "baseline/" not in sheet
+    assert not (out / "baseline").exists()
+
+
 @pytest.mark.filterwarnings("ignore:PedAnovaImportanceEvaluator computes")  # the target is already low-is-better
 def test_a_pareto_studys_importance_plot_ranks_what_makes_a_design_succeed() -> None:
     """Success needs x high; failure comes from y low. Optuna's default evaluator ranks what

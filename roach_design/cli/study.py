@@ -13,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from roach_design.cli.common import PORT, SECONDS, TRIAL_WORKERS, TRIALS, WORKERS, Finite, out_dir_option
 from roach_design.core.errors import OptionError
 from roach_design.core.limits import SAMPLING_WORKERS
-from roach_design.evaluation.stats import verdict as paired_verdict
+from search.confirm import VERDICT_TEXT
 from search.report import report
 from search.study import confirm, create, dashboard, export_best, run, run_dir, status, worker
 
@@ -154,9 +154,7 @@ def _print_status(name, storage, as_json) -> None:
         bci = base["confirmed_ci95"]
         click.echo(f"  baseline #{base['trial']}: {base['confirmed_success_rate']:.1%} (95% CI {bci[0]:.1%} to "
                    f"{bci[1]:.1%}) on the same episodes")
-        verdict = paired_verdict(d, s["mcnemar_p"])
-        if verdict == "not distinguishable":
-            verdict += " from the baseline"
+        verdict = VERDICT_TEXT[s["verdict"]]
         if b["is_baseline"]:
             click.echo("  the baseline itself is the best confirmed design")
         else:
@@ -215,5 +213,14 @@ def study_report(name, out_dir, storage) -> None:
 @click.option("--storage", default=None)
 def study_export_best(name, out_dir, storage) -> None:
     """The best design's scene.xml, design.toml, build_sheet.md, policy and evaluation."""
-    for folder in export_best(name, out_dir, storage):
+    folders = export_best(name, out_dir, storage)
+    for folder in folders:
         click.echo(f"exported {folder}")
+    ev = json.loads((folders[0] / "evaluation.json").read_text())
+    if ev["confirmed"]["baseline"]:
+        click.echo("the best confirmed design is the baseline itself")
+    else:
+        lo, hi = ev["improvement_ci95"]
+        click.echo(f"best - baseline: {ev['improvement']:+.1%} (paired 95% CI {lo:+.1%} to {hi:+.1%}, McNemar p = "
+                   f"{ev['mcnemar_p']:.2g}): {VERDICT_TEXT[ev['verdict']]}"
+                   + ("" if ev["verdict"] == "better" else f"; the baseline is exported beside it, {folders[1]}"))
