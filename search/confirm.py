@@ -20,7 +20,7 @@ import pyarrow as pa
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
 from roach_design.evaluation.evaluate import evaluate
-from roach_design.evaluation.stats import paired_difference, verdict, wilson_interval
+from roach_design.evaluation.stats import holm_adjust, paired_difference, verdict, wilson_interval
 from roach_design.sim.sampling import Sampler
 from search.spec import StudySpec
 from search.store import _atomic_write
@@ -28,7 +28,8 @@ from search.store import _atomic_write
 CONFIRM_ATTR = "confirmations"  # study user attribute: design hash -> confirmation
 VERDICT_TEXT = {"better": "better than the baseline", "worse": "worse than the baseline",
                 "not distinguishable": "not distinguishable from the baseline"}
-NOT_SHOWN_WHY = "the paired interval includes 0, or McNemar's p is 0.05 or more"
+NOT_SHOWN_WHY = ("the paired interval includes 0, or McNemar's p, Holm-adjusted over the confirmed designs, "
+                 "is 0.05 or more")
 CONFIRM_SCHEMA = pa.schema([("trial", pa.int64()), ("design_hash", pa.string()), ("baseline", pa.bool_()),
                             ("finetune_seed", pa.int64()), ("episode", pa.int32()), ("seed", pa.uint64()),
                             ("success", pa.bool_()), ("outcome", pa.string())])
@@ -125,7 +126,11 @@ def run_confirmation(study: optuna.Study, spec: StudySpec, run_dir: Path, sampli
 
 
 def summary(study: optuna.Study) -> dict[str, Any] | None:
-    """Best confirmed design, the baseline, and the paired improvement; None before confirmation."""
+    """Best confirmed design, the baseline, and the paired improvement; None before confirmation.
+
+    The best is picked from the confirmed designs on the very episodes it is then compared on,
+    so its verdict uses McNemar's p adjusted by Holm over every confirmed design against the
+    baseline (``holm_p``): with three candidates a raw p of 0.03 is not a result."""
     done = study.user_attrs.get(CONFIRM_ATTR, {})
     base = next((c for c in done.values() if c["baseline"]), None)
     if base is None or len(done) < 1:
@@ -136,14 +141,25 @@ def summary(study: optuna.Study) -> dict[str, Any] | None:
     # every confirmed design against the baseline, paired: what each search pick really bought
     against = {c["trial"]: paired_difference(c["successes"], base["successes"]) for c in done.values()
                if not c["baseline"]}
+    holm = dict(zip(against, holm_adjust([p["mcnemar_p"] for p in against.values()]), strict=True))
+    best_p = holm.get(best["trial"], paired["mcnemar_p"])  # the baseline against itself: p = 1
     return {"best": {k: v for k, v in best.items() if k not in strip},
             "against_baseline": [{"trial": n, "difference": p["difference"], "ci95": p["ci95"],
-                                  "mcnemar_p": p["mcnemar_p"]} for n, p in sorted(against.items())],
+                                  "mcnemar_p": p["mcnemar_p"], "holm_p": holm[n]}
+                                 for n, p in sorted(against.items())],
             "baseline": {k: v for k, v in base.items() if k not in strip},
             "improvement": paired["difference"], "improvement_ci95": paired["ci95"],
-            "mcnemar_p": paired["mcnemar_p"], "verdict": verdict(paired["ci95"], paired["mcnemar_p"]),
+            "mcnemar_p": paired["mcnemar_p"], "holm_p": best_p, "compared": len(against),
+            "verdict": verdict(paired["ci95"], best_p),
             "confirmed": [{k: v for k, v in c.items() if k not in strip}
                           for c in sorted(done.values(), key=lambda c: c["trial"])]}
+
+
+def p_text(mcnemar_p: float, holm_p: float | None = None, compared: int = 1) -> str:
+    """McNemar's p as every result line prints it, with Holm's where several designs were compared."""
+    text = f"McNemar p = {mcnemar_p:.2g}"
+    return text + (f" (Holm-adjusted over {compared} designs: {holm_p:.2g})" if compared > 1 and holm_p is not None
+                   else "")
 
 
 def budget_sentence(iterations: int | None, batch_actions: int | None) -> str:
@@ -184,7 +200,7 @@ def evidence_lines(s: dict[str, Any], records: dict[str, Any], study_name: str, 
         lines += [row("the best confirmed design" + (", this one" if role == "best" else ""), b),
                   row("the baseline" + (", this one" if role == "baseline" else ""), base), "",
                   f"Best minus baseline, paired on the same episodes: {100 * s['improvement']:+.1f} points "
-                  f"[{100 * lo:+.1f}, {100 * hi:+.1f}], McNemar p = {s['mcnemar_p']:.2g}: "
+                  f"[{100 * lo:+.1f}, {100 * hi:+.1f}], {p_text(s['mcnemar_p'], s['holm_p'], s['compared'])}: "
                   f"**{VERDICT_TEXT[s['verdict']]}**"
                   + (f" ({NOT_SHOWN_WHY})." if s["verdict"] == "not distinguishable" else ".")]
         if s["verdict"] != "better":

@@ -19,7 +19,7 @@ import optuna  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from search import study as studies  # noqa: E402
-from search.confirm import NOT_SHOWN_WHY, VERDICT_TEXT, budget_sentence  # noqa: E402
+from search.confirm import NOT_SHOWN_WHY, VERDICT_TEXT, budget_sentence, p_text  # noqa: E402
 from search.objective import trial_dir  # noqa: E402
 from search.spec import secondary_value  # noqa: E402
 from search.store import ResultStore  # noqa: E402
@@ -164,13 +164,14 @@ def _result_lines(name: str, storage: str | None) -> list[str]:
              ("**The baseline itself is the best confirmed design**: no searched design beat it on fresh seeds."
               if b["is_baseline"] else
               f"Best minus baseline: {s['improvement']:+.1%}, paired 95% interval {d[0]:+.1%} to {d[1]:+.1%}, "
-              f"McNemar p = {s['mcnemar_p']:.2g}: **{verdict}**."), "",
+              f"{p_text(s['mcnemar_p'], s['holm_p'], s['compared'])}: **{verdict}**."), "",
              "| trial | baseline | screening | confirmed | 95% interval | minus baseline, paired [95% CI], McNemar p |",
              "| --- | --- | --- | --- | --- | --- |"]
     vs = {a["trial"]: a for a in s["against_baseline"]}
     for c in s["confirmed"]:
         a = vs.get(c["trial"])
         diff = (f"{a['difference']:+.1%} [{a['ci95'][0]:+.1%}, {a['ci95'][1]:+.1%}], p = {a['mcnemar_p']:.2g}"
+                + (f", Holm {a['holm_p']:.2g}" if s["compared"] > 1 else "")
                 if a else "")
         lines.append(f"| {c['trial']} | {'yes' if c['baseline'] else ''} | {c['screening_success_rate']:.1%} | "
                      f"{c['success_rate']:.1%} | {c['ci95'][0]:.1%} to {c['ci95'][1]:.1%} | {diff} |")

@@ -350,6 +350,7 @@ def status(name: str, storage: str | None = None) -> dict[str, Any]:
         out["improvement"] = confirmed["improvement"]
         out["improvement_ci95"] = confirmed["improvement_ci95"]
         out["mcnemar_p"] = confirmed["mcnemar_p"]
+        out["holm_p"], out["compared"] = confirmed["holm_p"], confirmed["compared"]
         out["verdict"] = confirmed["verdict"]
         out["against_baseline"] = confirmed["against_baseline"]
         out["confirmed"] = [{"trial": c["trial"], "baseline": c["baseline"], "success_rate": c["success_rate"],
@@ -397,7 +398,8 @@ def export_best(name: str, out_dir: str | Path, storage: str | None = None) -> l
     out = Path(out_dir)
     best_c, base_c = confirmed["best"], confirmed["baseline"]
     records = study.user_attrs[CONFIRM_ATTR]
-    comparison = {k: confirmed[k] for k in ("improvement", "improvement_ci95", "mcnemar_p", "verdict")}
+    comparison = {k: confirmed[k] for k in ("improvement", "improvement_ci95", "mcnemar_p", "holm_p", "compared",
+                                                  "verdict")}
     jobs = [(out, spec.design(best_c["params"]), Path(best_c["policy"]),
              {"confirmed": best_c, "baseline": base_c, **comparison},
              evidence_lines(confirmed, records, name, spec.confirm_finetune_seeds, "best"))]

@@ -293,6 +293,14 @@ def test_a_paired_difference_counts_only_when_interval_and_mcnemar_agree() -> No
     assert verdict([-0.1, 0.2], 0.5) == "not distinguishable"
 
 
+def test_holm_adjusts_a_family_of_comparisons_step_down() -> None:
+    from roach_design.evaluation.stats import holm_adjust
+
+    # sorted 0.01, 0.03, 0.04 times 3, 2, 1 gives 0.03, 0.06, 0.04, kept monotone: 0.03, 0.06, 0.06
+    assert holm_adjust([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    assert holm_adjust([0.2]) == [0.2] and holm_adjust([0.6, 0.7]) == [1.0, 1.0] and holm_adjust([]) == []
+
+
 def test_wilson_interval() -> None:
     assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == pytest.approx(1.0)
     lo, hi = wilson_interval(50, 100)

@@ -337,6 +337,29 @@ def test_export_best_refuses_when_the_policy_is_gone(tiny_study, tmp_path) -> No
     assert not (tmp_path / "best").exists()
 
 
+def test_the_best_of_several_confirmed_designs_is_judged_with_holms_adjustment() -> None:
+    """The best is picked on the episodes it is then compared on: 11 against 2 discordant
+    pairs (McNemar p = 0.022) is a result for one candidate, not for the best of three."""
+    from search.confirm import CONFIRM_ATTR, summary
+
+    base = [True] * 20 + [False] * 20
+    best = [True] * 18 + [False] * 2 + [True] * 11 + [False] * 9  # 2 lost, 11 won against the baseline
+    tie = list(base)
+
+    def record(trial: int, ok: list[bool]) -> dict:
+        return {"trial": trial, "baseline": trial == 0, "successes": ok, "success_rate": sum(ok) / len(ok)}
+
+    for others, expected in (([], "better"), ([tie, tie], "not distinguishable")):
+        study = optuna.create_study()
+        designs = [base, best, *others]
+        study.set_user_attr(CONFIRM_ATTR, {f"h{i}": record(i, ok) for i, ok in enumerate(designs)})
+        s = summary(study)
+        assert s["best"]["trial"] == 1 and s["mcnemar_p"] == pytest.approx(0.0225, abs=1e-4)
+        assert s["compared"] == len(designs) - 1 and s["holm_p"] == pytest.approx(min(1, s["compared"] * 0.0225),
+                                                                                 abs=1e-3)
+        assert s["verdict"] == expected
+
+
 def test_the_exported_sheet_says_whether_the_best_was_shown_better_than_the_baseline(tiny_study, tmp_path) -> None:
     """A builder reads the build sheet, not the study: it carries the confirmed rates, the paired
     difference and its verdict; a best design inside the noise is exported with the baseline

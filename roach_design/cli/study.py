@@ -13,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from roach_design.cli.common import PORT, SECONDS, TRIAL_WORKERS, TRIALS, WORKERS, Finite, out_dir_option
 from roach_design.core.errors import OptionError
 from roach_design.core.limits import SAMPLING_WORKERS
-from search.confirm import VERDICT_TEXT
+from search.confirm import VERDICT_TEXT, p_text
 from search.report import report
 from search.study import confirm, create, dashboard, export_best, run, run_dir, status, worker
 
@@ -159,10 +159,10 @@ def _print_status(name, storage, as_json) -> None:
             click.echo("  the baseline itself is the best confirmed design")
         else:
             click.echo(f"  best - baseline: {s['improvement']:+.1%} (paired 95% CI {d[0]:+.1%} to {d[1]:+.1%}, "
-                       f"McNemar p = {s['mcnemar_p']:.2g}): {verdict}")
+                       f"{p_text(s['mcnemar_p'], s['holm_p'], s['compared'])}): {verdict}")
         for a in s["against_baseline"]:
             click.echo(f"  trial #{a['trial']} - baseline: {a['difference']:+.1%} (paired 95% CI {a['ci95'][0]:+.1%} "
-                       f"to {a['ci95'][1]:+.1%}, McNemar p = {a['mcnemar_p']:.2g})")
+                       f"to {a['ci95'][1]:+.1%}, {p_text(a['mcnemar_p'], a['holm_p'], s['compared'])})")
     elif b:
         ci = b["screening_ci95"] or [float("nan")] * 2
         click.echo(f"  best screened #{b['trial']} (not confirmed): {b['screening_success_rate']:.1%} "
@@ -221,6 +221,6 @@ def study_export_best(name, out_dir, storage) -> None:
         click.echo("the best confirmed design is the baseline itself")
     else:
         lo, hi = ev["improvement_ci95"]
-        click.echo(f"best - baseline: {ev['improvement']:+.1%} (paired 95% CI {lo:+.1%} to {hi:+.1%}, McNemar p = "
-                   f"{ev['mcnemar_p']:.2g}): {VERDICT_TEXT[ev['verdict']]}"
+        click.echo(f"best - baseline: {ev['improvement']:+.1%} (paired 95% CI {lo:+.1%} to {hi:+.1%}, "
+                   f"{p_text(ev['mcnemar_p'], ev['holm_p'], ev['compared'])}): {VERDICT_TEXT[ev['verdict']]}"
                    + ("" if ev["verdict"] == "better" else f"; the baseline is exported beside it, {folders[1]}"))

@@ -63,6 +63,19 @@ def paired_difference(a: list[bool], b: list[bool], z: float = 1.959964) -> dict
             "a_only": n10, "b_only": n01, "episodes": n}
 
 
+def holm_adjust(pvalues: list[float]) -> list[float]:
+    """Holm's step-down adjustment (Holm 1979), in the input's order: a study confirms several
+    searched designs against one baseline and its result is whichever came out best, so each
+    comparison is one of a family; at an adjusted p below 0.05 the chance that any of them is
+    called different by luck stays below 5%. One comparison is left as it is."""
+    order = sorted(range(len(pvalues)), key=lambda i: pvalues[i])
+    adjusted, running = [0.0] * len(pvalues), 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (len(pvalues) - rank) * pvalues[i]))
+        adjusted[i] = running
+    return adjusted
+
+
 def verdict(ci95: list[float] | tuple[float, float], mcnemar_p: float, alpha: float = 0.05) -> str:
     """"better", "worse" or "not distinguishable": a paired difference counts only when its
     interval excludes 0 and McNemar's exact test agrees; on a handful of discordant pairs the
