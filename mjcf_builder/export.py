@@ -29,7 +29,9 @@ def export_design(design: Design, out_dir: str | Path, evidence: list[str] | Non
     model = mujoco.MjModel.from_xml_path(str(xml_path))
     views = draw_views(design, model, out / "views.png")
     sheet_path = out / "build_sheet.md"
-    sheet_path.write_text(build_sheet(design, model, evidence))
+    sheet_path.write_text(build_sheet(design, model))
+    if evidence:
+        add_evidence(sheet_path, evidence)
     return {"scene": xml_path, "design": design_path, "build_sheet": sheet_path, "views": views}
 
 
@@ -67,7 +69,18 @@ def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
     ]
 
 
-def build_sheet(design: Design, model: mujoco.MjModel, evidence: list[str] | None = None) -> str:
+EVIDENCE_AT = "## Robot"  # the evidence goes under the title paragraph, before the first table
+
+
+def add_evidence(sheet_path: str | Path, evidence: list[str]) -> None:
+    """Put ``evidence`` (Markdown lines) into a written build sheet, under its title paragraph."""
+    path = Path(sheet_path)
+    text = path.read_text()
+    head, sep, rest = text.partition(EVIDENCE_AT)
+    path.write_text(head + "\n".join(evidence) + "\n\n" + sep + rest)
+
+
+def build_sheet(design: Design, model: mujoco.MjModel) -> str:
     r, a = design.robot, design.arena
     front_mass = model.body_subtreemass[model.body(NAMES.chassis(FRONT)).id] * 1000
     slide = model.joint(NAMES.leg_slide(FRONT, "left", "front"))
@@ -86,8 +99,7 @@ def build_sheet(design: Design, model: mujoco.MjModel, evidence: list[str] | Non
         "y left, z up, origin on the hip (crank) axis at mid-length. Values are read from the",
         "compiled MuJoCo model.",
         "",
-        *(list(evidence) + [""] if evidence else []),
-        "## Robot (both robots identical)",
+        EVIDENCE_AT + " (both robots identical)",
         "",
         "| quantity | value |",
         "| --- | --- |",

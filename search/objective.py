@@ -12,7 +12,7 @@ import optuna
 from optuna.artifacts import FileSystemArtifactStore, upload_artifact
 from optuna_dashboard import save_note
 
-from mjcf_builder.export import export_design
+from mjcf_builder.export import add_evidence, export_design
 from roach_design.core.errors import DesignError, StudyError, UserError
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.evaluation.evaluate import episodes_table, evaluate
@@ -71,6 +71,19 @@ def trial_note(s: dict[str, Any], seed: int, timings: dict[str, float]) -> str:
     lines += [f"| {k} | {v:.1%} |" for k, v in s["outcome_fractions"].items()]
     lines += ["", f"fine-tune {timings['finetune_s']:.0f} s, evaluation {timings['eval_s']:.0f} s"]
     return "\n".join(lines)
+
+
+def screening_evidence(s: dict[str, Any], seed: int, iterations: int, batch_actions: int,
+                       study_name: str) -> list[str]:
+    """A trial's build sheet (shown in the dashboard) says what its number is: a screen."""
+    lo, hi = s["success_ci95"]
+    tuned = (f"after a fine-tune of {iterations} x {batch_actions:,} actions with one fine-tune seed"
+             if iterations else "zero-shot (the base policy, not fine-tuned)")
+    return [f"## Evidence (study `{study_name}`, screening only)", "",
+            f"Screening: success {s['success_rate']:.1%} (95% Wilson {lo:.1%} to {hi:.1%}) over {s['episodes']} "
+            f"episodes of seed {seed}, {tuned}. Screening ranks designs; it is not a result: a design is shown "
+            f"better than the baseline only by `roach-design study confirm {study_name}` on fresh seeds, and "
+            f"`roach-design study export-best {study_name}` exports the confirmed best with that evidence."]
 
 
 class Objective:
@@ -194,6 +207,8 @@ class Objective:
                                ("timings_s", {**timings, "total_s": row["total_s"]}),
                                ("unstable_fraction", unstable), ("design_hash", design.digest())):
                 trial.set_user_attr(key, value)
+            add_evidence(paths["build_sheet"], screening_evidence(s, spec.seed, task.iterations, task.batch_actions,
+                                                                  trial.study.study_name))
             files = [paths["scene"], paths["build_sheet"], paths["views"], paths["design"], policy_dir / "weights.npz",
                      policy_dir / "checkpoint.json", *self._pictures(trial, design, actor, s["success_rate"],
                                                                    folder)]

@@ -128,6 +128,8 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
         sheet = (studies.run_dir("tiny") / "trials" / f"{t.number:06d}" / "design" / "build_sheet.md").read_text()
         named = set(re.findall(r"`([\w.-]+\.(?:png|xml|toml))`", sheet))
         assert "views.png" in named and named <= set(uploaded)
+        # and it says what its number is: a screen, with the command that makes a result
+        assert "screening only" in sheet and f"success {t.values[0]:.1%}" in sheet and "study confirm tiny" in sheet
 
     assert st.trials[0].user_attrs["baseline"] and st.trials[0].params == load_spec(tiny_study).baseline_params()
     s = studies.status("tiny")
