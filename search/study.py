@@ -415,6 +415,9 @@ def export_best(name: str, out_dir: str | Path, storage: str | None = None) -> l
         if not (src / "weights.npz").is_file():
             raise StudyError("NAME", name, f"a study that keeps the policies it exports ({src} is missing; the "
                                            "design alone: 'export-mjcf' with its parameters)")
+    stale = out / "baseline"
+    if stale not in [j[0] for j in jobs] and (stale / "evaluation.json").is_file():
+        shutil.rmtree(stale)  # an earlier export's baseline: kept, it would claim a comparison this one does not make
     for folder, design, src, evaluation, evidence in jobs:
         export_design(spec.conditions(design)[0], folder, evidence)
         shutil.copytree(src, folder / "policy", dirs_exist_ok=True)

@@ -396,12 +396,11 @@ def test_the_exported_sheet_says_whether_the_best_was_shown_better_than_the_base
         load_spec(tiny_study).baseline_params())
     assert "not shown better than this design" in (out / "baseline" / "build_sheet.md").read_text()
 
-    rewrite([True] * 20, [False] * 20)  # 20 discordant pairs, all one way
-    out = tmp_path / "shown"
+    rewrite([True] * 20, [False] * 20)  # 20 discordant pairs, all one way; exported over the last export
     assert studies.export_best("ev", out) == [out]
     sheet = (out / "build_sheet.md").read_text()
     assert "**better than the baseline**" in sheet and "+100.0 points" in sheet and "baseline/" not in sheet
-    assert not (out / "baseline").exists()
+    assert not (out / "baseline").exists()  # the earlier export's baseline would claim what this one does not
 
 
 @pytest.mark.filterwarnings("ignore:PedAnovaImportanceEvaluator computes")  # the target is already low-is-better
