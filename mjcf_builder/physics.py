@@ -8,12 +8,14 @@ equal priorities):
 | leg - floor, leg - step | 1.0 | the paper: "a step with a coefficient of friction of 1" (floor alike) |
 | shell - floor, shell - step | 1.0 | the same surfaces (arena geoms outrank robot geoms) |
 | leg or shell - glass wall | ``arena.wall_friction`` (0.1) | the paper's "low-friction glass walls" (no number given) |
-| shell - shell | 0.3 | assumption: polymer shell on polymer shell |
+| shell - shell | 0.3 | assumption (no shell material in the paper): inside polymers' static friction against |
+|  |  | themselves, 0.04-0.67 (Shackelford, CRC Materials Science and Engineering Handbook, 2001, |
+|  |  | Table 399: cast nylon 6 0.32, polycarbonate 0.52) |
 | leg - the other robot's shell | 0.3 | the shell's (shells outrank legs) |
 | magnet face - magnet face | 0.2 | supermagnete FAQ: sliding force "approx. 15-25%" of the pull |
 
 Legs of one robot never touch each other or their own shell; legs of the two robots do not
-touch each other either (each leg's shape is a coarse C of three capsules; two robots'
+touch each other either (each leg's shape is a coarse C of ``LEG_SEGMENTS`` capsules; two robots'
 legs meet only when their shells overlap, which the shell contacts prevent).
 """
 
