@@ -40,6 +40,12 @@ def _site_mm(model: mujoco.MjModel, name: str) -> str:
     return f"({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f})"
 
 
+def _face_friction(model: mujoco.MjModel) -> float:
+    """The magnet faces' own contact pair (both pairs carry the same value)."""
+    face = model.geom(NAMES.magnet_geom(FRONT, "left")).id
+    return float(model.pair_friction[list(model.pair_geom1).index(face), 0])
+
+
 def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
     """The magnet as a part to buy, and the pull the scene applies (read back from the file)."""
     mg = design.magnets
@@ -64,6 +70,7 @@ def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
         f"| pull of one pair, plates touching | {pull[0.0]:.3f} N |",
         f"| pull of one pair, plates 2 mm apart | {pull[0.002]:.3f} N |",
         f"| break-away force, both pairs | {2 * pull[0.0]:.3f} N |",
+        f"| friction, face plate on face plate | {_face_friction(model):.2f} (as simulated) |",
         f"| mass of one switchable magnet (NdFeB + AlNiCo + {mg.holder_mass_kg*1000:.1f} g holder) | "
         f"{mg.magnet_mass_kg*1000:.2f} g; the robot's 51.3 g does not include it |",
     ]
@@ -112,6 +119,9 @@ def build_sheet(design: Design, model: mujoco.MjModel) -> str:
         f"| leg damping | {c_leg:.3f} N s/m |",
         f"| motor stall torque at the crank (per side) | {torque:.4f} N m |",
         f"| motor no-load crank speed | {speed:.1f} rad/s ({speed/(2*math.pi):.1f} Hz stride) |",
+        f"| friction of the shell's surface, against the other robot's shell and legs | "
+        f"{float(model.geom(NAMES.shell(FRONT)).friction[0]):.2f} (as simulated; the climbs depend on it: README, "
+        "\"Arena and contacts\") |",
         "",
         "## Magnets (two pairs)",
         "",

@@ -132,6 +132,9 @@ class SceneNames:
     def magnet_tendon(self, side: str) -> str:
         return f"magnet_{side}"
 
+    def shell(self, robot: str) -> str:
+        return f"{robot}/shell"
+
     def magnet_geom(self, robot: str, side: str) -> str:
         return f"{robot}/magnet_{side}/magnet"
 

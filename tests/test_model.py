@@ -12,10 +12,12 @@ import mujoco
 import numpy as np
 import pytest
 
+from mjcf_builder.physics import SHELL_FRICTION
 from mjcf_builder.robot import LEG_SEGMENTS, POSITIONS, SIDES
 from mjcf_builder.runtime import has_warning, quat_to_euler
 from mjcf_builder.scene import Scene
 from roach_design.core.design import Design, bounds, clamp_to_bounds, field_info, numeric_paths
+from roach_design.core.materials import MAGNET_FACE_FRICTION
 
 FLAT = Design().replace(**{"arena.obstacle": "flat", "arena.walls": False})
 
@@ -419,4 +421,7 @@ def test_export_command_writes_scene_design_and_build_sheet(tmp_path) -> None:
     for expected in ("N42", "disc 10 mm diameter x 2 mm", "2.00 mm", "150 mm", f"{k_leg:.1f} N/m", "9.74", "51.3 g",
                      "mm |"):
         assert expected in sheet
+    # the contact values a builder must reproduce, read back from the scene (the climbs depend on the shell's)
+    assert f"against the other robot's shell and legs | {SHELL_FRICTION:.2f}" in sheet
+    assert f"face plate on face plate | {MAGNET_FACE_FRICTION:.2f}" in sheet
     mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
