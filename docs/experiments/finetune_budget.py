@@ -10,7 +10,9 @@ ITERATIONS is a comma list, e.g. 4,10,20,40 (the last is the run's length). A tr
 run by its mean action, as everywhere else; with ``sampled`` also by sampled actions (what
 TRPO's batches see; zero-shot at the fine-tune's starting noise), on the same episodes.
 OPTIONs: ``sampled``; ``ftseed=N`` (the fine-tune's seed, default a trial's 0); ``out=DIR``
-(the last checkpoint, as ``train finetune`` writes it).
+(the last checkpoint, as ``train finetune`` writes it); ``physics=NAME:VALUE`` (one of the
+environment's randomisable values held fixed, e.g. ``shell_friction:0.5``, for the fine-tune
+and every evaluation alike: a build whose measured value differs from the simulated one).
 """
 
 import json
@@ -29,16 +31,20 @@ if __name__ == "__main__":
     batch, max_kl = int(sys.argv[5]), float(sys.argv[6])
     marks = sorted({int(i) for i in sys.argv[7].split(",")})
     options = dict(a.partition("=")[::2] for a in sys.argv[8:])
-    if unknown := set(options) - {"sampled", "ftseed", "out"}:
-        raise SystemExit(f"unknown options {sorted(unknown)}; allowed: sampled, ftseed=N, out=DIR")
+    if unknown := set(options) - {"sampled", "ftseed", "out", "physics"}:
+        raise SystemExit(f"unknown options {sorted(unknown)}; allowed: sampled, ftseed=N, out=DIR, physics=NAME:VALUE")
+    fixed = ()
+    if "physics" in options:
+        name, _, value = options["physics"].partition(":")
+        fixed = ((name, float(value), float(value)),)
     sampled = "sampled" in options
     design = dict(load_panel("studies/panel.toml"))[design_name]
     task = replace(FineTuneTask(), iterations=marks[-1], batch_actions=batch, max_kl=max_kl,
-                   seed=int(options.get("ftseed", 0)))
+                   seed=int(options.get("ftseed", 0)), randomize=fixed)
     snapshots, seconds = {}, {}
     with Sampler(design, task.env_config(), n_workers=2) as sampler:
         def run(actor):
-            return evaluate(actor, design, "full", episodes, seed, sampler=sampler)
+            return evaluate(actor, design, "full", episodes, seed, sampler=sampler, randomize=fixed)
 
         zero = run(load_actor(policy))
         if sampled:  # the base policy at the noise a fine-tune starts from (0 iterations: no step taken)
