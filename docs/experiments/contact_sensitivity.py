@@ -5,7 +5,7 @@ python docs/experiments/contact_sensitivity.py POLICY EPISODES SEED
 The shell-shell friction (0.3) and the glass walls' (0.1) are assumptions (README, "Arena and
 contacts"), and a builder's magnets pull within a grade's tolerance of the magnetostatic value.
 Each variant sets one of them to another value on the default design, full task, and is compared
-with the nominal values on the same seeded episodes (paired, McNemar). Every run, the nominal one
+with the nominal values (the reference) on the same seeded episodes (paired, McNemar). Every run, the nominal one
 too, goes through the environment's per-episode physics draw with a zero-width range, so every
 run draws the same random numbers and meets the same starts.
 """
@@ -15,7 +15,7 @@ from dataclasses import replace
 
 from policies import checkpoint
 from roach_design.core.design import Design
-from roach_design.evaluation.evaluate import evaluate, paired
+from roach_design.evaluation.evaluate import evaluate, sweep_line
 from roach_design.sim.sampling import Sampler
 from roach_design.sim.tasks import env_config_for
 
@@ -44,17 +44,8 @@ def main() -> None:
             randomize = tuple((k, v, v) for k, v in values.items())
             design = replace(base, arena=replace(base.arena, wall_friction=wall))
             res = evaluate(actor, design, "full", episodes, seed, 30.0, sampler=sampler, randomize=randomize)
-            s = res.summary
-            lo, hi = s["success_ci95"]
-            line = f"{label}: {s['success_rate']:.1%} [{lo:.1%}, {hi:.1%}] " + str(
-                {k: round(v, 3) for k, v in s["outcome_fractions"].items() if v})
-            if ref is None:
-                ref = res
-            else:
-                p = paired(res, ref)
-                line += (f"; minus nominal {100 * p['difference']:+.1f} [{100 * p['paired_ci95'][0]:+.1f}, "
-                         f"{100 * p['paired_ci95'][1]:+.1f}], p = {p['mcnemar_p']:.2g}")
-            print(line, flush=True)
+            print(sweep_line(label, res, ref), flush=True)
+            ref = res if ref is None else ref
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import numpy as np
 
 from policies import checkpoint
 from roach_design.bench import load_panel
-from roach_design.evaluation.evaluate import evaluate, paired
+from roach_design.evaluation.evaluate import evaluate, sweep_line
 from roach_design.sim.sampling import Sampler
 from roach_design.sim.tasks import env_config_for
 
@@ -49,16 +49,8 @@ def main() -> None:
     with Sampler(design, env_config_for("full", 30.0)) as sampler:
         for scale, offset in VARIANTS:
             res = evaluate(WinchLaw(actor, scale, offset), design, "full", episodes, seed, 30.0, sampler=sampler)
-            s = res.summary
-            line = f"scale {scale} offset {offset:+}: {s['success_rate']:.1%} " + str(
-                {k: round(v, 3) for k, v in s["outcome_fractions"].items() if v})
-            if ref is None:
-                ref = res
-            else:
-                p = paired(res, ref)
-                line += (f"; against as it is {100 * p['difference']:+.1f} [{100 * p['paired_ci95'][0]:+.1f}, "
-                         f"{100 * p['paired_ci95'][1]:+.1f}], p = {p['mcnemar_p']:.2g}")
-            print(line, flush=True)
+            print(sweep_line(f"scale {scale} offset {offset:+}", res, ref), flush=True)
+            ref = res if ref is None else ref
 
 
 if __name__ == "__main__":

@@ -81,6 +81,20 @@ def paired(a: EvalResult | list[EvalResult], b: EvalResult | list[EvalResult]) -
             "a_only": diff["a_only"], "b_only": diff["b_only"], "episodes": n}
 
 
+def sweep_line(label: str, res: EvalResult, ref: EvalResult | None = None) -> str:
+    """One variant of a sweep on the same episodes: its success with the Wilson interval, its
+    outcomes, and (given the reference run) the paired difference and McNemar's p."""
+    s = res.summary
+    lo, hi = s["success_ci95"]
+    line = f"{label}: {s['success_rate']:.1%} [{lo:.1%}, {hi:.1%}] " + str(
+        {k: round(v, 3) for k, v in s["outcome_fractions"].items() if v})
+    if ref is not None:
+        p = paired(res, ref)
+        line += (f"; minus reference {100 * p['difference']:+.1f} [{100 * p['paired_ci95'][0]:+.1f}, "
+                 f"{100 * p['paired_ci95'][1]:+.1f}], p = {p['mcnemar_p']:.2g}")
+    return line
+
+
 def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
     n = len(paths)
     outcomes = Counter(p.info["outcome"] for p in paths)
