@@ -29,9 +29,7 @@ def export_design(design: Design, out_dir: str | Path, evidence: list[str] | Non
     model = mujoco.MjModel.from_xml_path(str(xml_path))
     views = draw_views(design, model, out / "views.png")
     sheet_path = out / "build_sheet.md"
-    sheet_path.write_text(build_sheet(design, model))
-    if evidence:
-        add_evidence(sheet_path, evidence)
+    sheet_path.write_text(with_evidence(build_sheet(design, model), evidence or []))
     return {"scene": xml_path, "design": design_path, "build_sheet": sheet_path, "views": views}
 
 
@@ -79,12 +77,18 @@ def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
 EVIDENCE_AT = "## Robot"  # the evidence goes under the title paragraph, before the first table
 
 
+def with_evidence(sheet: str, evidence: list[str]) -> str:
+    """A build sheet's text with ``evidence`` (Markdown lines) under its title paragraph."""
+    if not evidence:
+        return sheet
+    head, sep, rest = sheet.partition(EVIDENCE_AT)
+    return head + "\n".join(evidence) + "\n\n" + sep + rest
+
+
 def add_evidence(sheet_path: str | Path, evidence: list[str]) -> None:
-    """Put ``evidence`` (Markdown lines) into a written build sheet, under its title paragraph."""
+    """The same into a sheet already written (a trial's, whose evidence comes after its build)."""
     path = Path(sheet_path)
-    text = path.read_text()
-    head, sep, rest = text.partition(EVIDENCE_AT)
-    path.write_text(head + "\n".join(evidence) + "\n\n" + sep + rest)
+    path.write_text(with_evidence(path.read_text(), evidence))
 
 
 def build_sheet(design: Design, model: mujoco.MjModel) -> str:

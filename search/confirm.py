@@ -28,6 +28,8 @@ from search.store import _atomic_write
 CONFIRM_ATTR = "confirmations"  # study user attribute: design hash -> confirmation
 VERDICT_TEXT = {"better": "better than the baseline", "worse": "worse than the baseline",
                 "not distinguishable": "not distinguishable from the baseline"}
+# what a confirmation says of its best against the baseline, as the status and the export carry it
+COMPARISON_KEYS = ("improvement", "improvement_ci95", "mcnemar_p", "holm_p", "compared", "verdict")
 NOT_SHOWN_WHY = ("the paired interval includes 0, or McNemar's p, Holm-adjusted over the confirmed designs, "
                  "is 0.05 or more")
 CONFIRM_SCHEMA = pa.schema([("trial", pa.int64()), ("design_hash", pa.string()), ("baseline", pa.bool_()),
@@ -155,11 +157,10 @@ def summary(study: optuna.Study) -> dict[str, Any] | None:
                           for c in sorted(done.values(), key=lambda c: c["trial"])]}
 
 
-def p_text(mcnemar_p: float, holm_p: float | None = None, compared: int = 1) -> str:
+def p_text(mcnemar_p: float, holm_p: float, compared: int) -> str:
     """McNemar's p as every result line prints it, with Holm's where several designs were compared."""
-    text = f"McNemar p = {mcnemar_p:.2g}"
-    return text + (f" (Holm-adjusted over {compared} designs: {holm_p:.2g})" if compared > 1 and holm_p is not None
-                   else "")
+    return f"McNemar p = {mcnemar_p:.2g}" + (f" (Holm-adjusted over {compared} designs: {holm_p:.2g})"
+                                             if compared > 1 else "")
 
 
 def budget_sentence(iterations: int | None, batch_actions: int | None) -> str:

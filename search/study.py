@@ -23,7 +23,7 @@ from mjcf_builder.export import export_design
 from roach_design.core.errors import StudyError, UserError
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.process import die_with_parent
-from search.confirm import CONFIRM_ATTR, evidence_lines, run_confirmation
+from search.confirm import COMPARISON_KEYS, CONFIRM_ATTR, evidence_lines, run_confirmation
 from search.confirm import summary as confirmation_summary
 from search.objective import Objective, TrialFailed, TrialTakenOver, trial_dir
 from search.spec import StudySpec, load_spec, parse_spec
@@ -347,11 +347,7 @@ def status(name: str, storage: str | None = None) -> dict[str, Any]:
         out["baseline"] = {"trial": base["trial"], "params": base["params"],
                            "confirmed_success_rate": base["success_rate"], "confirmed_episodes": base["episodes"],
                            "confirmed_ci95": base["ci95"]}
-        out["improvement"] = confirmed["improvement"]
-        out["improvement_ci95"] = confirmed["improvement_ci95"]
-        out["mcnemar_p"] = confirmed["mcnemar_p"]
-        out["holm_p"], out["compared"] = confirmed["holm_p"], confirmed["compared"]
-        out["verdict"] = confirmed["verdict"]
+        out.update({k: confirmed[k] for k in COMPARISON_KEYS})
         out["against_baseline"] = confirmed["against_baseline"]
         out["confirmed"] = [{"trial": c["trial"], "baseline": c["baseline"], "success_rate": c["success_rate"],
                              "ci95": c["ci95"], "screening_success_rate": c["screening_success_rate"]}
@@ -398,8 +394,7 @@ def export_best(name: str, out_dir: str | Path, storage: str | None = None) -> l
     out = Path(out_dir)
     best_c, base_c = confirmed["best"], confirmed["baseline"]
     records = study.user_attrs[CONFIRM_ATTR]
-    comparison = {k: confirmed[k] for k in ("improvement", "improvement_ci95", "mcnemar_p", "holm_p", "compared",
-                                                  "verdict")}
+    comparison = {k: confirmed[k] for k in COMPARISON_KEYS}
     jobs = [(out, spec.design(best_c["params"]), Path(best_c["policy"]),
              {"confirmed": best_c, "baseline": base_c, **comparison},
              evidence_lines(confirmed, records, name, spec.confirm_finetune_seeds, "best"))]
