@@ -43,9 +43,11 @@ def _split(url: str) -> tuple[str, str | None, str]:
     """(scheme://, userinfo or None, rest). The userinfo ends at the LAST '@', so a
     password holding an unencoded '@' is still all userinfo (and never printed)."""
     scheme, sep, rest = url.partition("://")
-    at = rest.rfind("@") if sep else -1
+    if not sep:  # no URL at all (a driver's message): nothing before it, all of it after
+        return "", None, url
+    at = rest.rfind("@")
     if at < 0:
-        return scheme + sep, None, rest if sep else url
+        return scheme + sep, None, rest
     return scheme + sep, rest[:at], rest[at + 1:]
 
 

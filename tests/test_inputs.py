@@ -231,6 +231,10 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
     both = CliRunner().invoke(main, ["study", "run", "ok", "--trials", "2", "--workers", "2",
                                      "--sampling-workers", "2"])  # each trial process samples in itself
     assert both.exit_code == 2 and "'--sampling-workers' = 2" in both.output and "samples in itself" in both.output
+    # a storage that cannot open: the driver's reason once, after the URL
+    res = CliRunner().invoke(main, ["study", "create", "nowhere", "--spec", str(spec),
+                                    "--storage", f"sqlite:///{a_file}/sub/x.db"])
+    assert res.exit_code == 2 and res.output.count("unable to open database file") == 1, res.output
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
