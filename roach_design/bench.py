@@ -194,11 +194,13 @@ def load_panel(path: str | Path) -> list[tuple[str, Design]]:
 
 
 def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, seed: int = 0,
-                   workers: int = SAMPLING_WORKERS) -> dict[str, Any]:
-    """Zero-shot vs fine-tuned (exactly a trial's fine-tune) on each panel design, paired on the
-    same episodes: the difference, its interval, McNemar's p, and the seconds per fine-tune."""
+                   workers: int = SAMPLING_WORKERS, task: FineTuneTask | None = None) -> dict[str, Any]:
+    """Zero-shot vs fine-tuned (a trial's fine-tune, ``FineTuneTask()``, unless ``task`` says
+    otherwise) on each panel design, paired on the same episodes: the difference, its interval,
+    McNemar's p, and the seconds per fine-tune. A fine-tune is one draw of its seed
+    (``task.seed``): another seed is another measurement of the same fine-tune."""
 
-    task = FineTuneTask()
+    task = FineTuneTask() if task is None else task
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, design in load_panel(panel):

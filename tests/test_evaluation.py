@@ -211,3 +211,35 @@ def test_the_machine_is_written_beside_the_numbers(tmp_path) -> None:
     bench = CliRunner().invoke(main, ["bench", "sim", "--actions", "50", "--workers", "0", "--json"],
                                catch_exceptions=False)
     assert json.loads(bench.output)["machine"] == m  # a bench's numbers name their machine too
+
+
+def test_bench_finetune_fine_tunes_each_panel_design_with_the_seed_it_is_given(tmp_path, monkeypatch) -> None:
+    """`bench finetune --finetune-seed` is a second draw of a trial's fine-tune: that seed reaches every fine-tune
+    and nothing else of the task changes (the budget is cut below only to keep the test short)."""
+    from dataclasses import replace
+
+    from click.testing import CliRunner
+
+    import roach_design.bench as bench_module
+    from roach_design.cli import main
+
+    torch.manual_seed(0)
+    checkpoint.save(checkpoint.robot_trpo(), tmp_path / "base")
+    panel = tmp_path / "panel.toml"
+    panel.write_text('[[design]]\nname = "default"\n[[design]]\nname = "narrow"\n"arena.channel_width_m" = 0.12\n')
+    tasks, real = [], bench_module.fine_tune
+
+    def short(policy, design, task, out, **kw):
+        tasks.append((design.arena.channel_width_m, task))
+        return real(policy, design, replace(task, iterations=1, batch_actions=100, horizon_s=2.0), out, **kw)
+
+    monkeypatch.setattr(bench_module, "fine_tune", short)
+    res = CliRunner().invoke(main, ["bench", "finetune", "--panel", str(panel), "--policy", str(tmp_path / "base"),
+                                    "--episodes", "1", "--seed", "4", "--finetune-seed", "7", "--workers", "0",
+                                    "--json"], catch_exceptions=False)
+    out = json.loads(res.output)
+    trial_task = replace(bench_module.FineTuneTask(), seed=7)
+    assert tasks == [(Design().arena.channel_width_m, trial_task), (0.12, trial_task)]
+    assert out["finetune"]["seed"] == 7 and out["seed"] == 4 and out["episodes"] == 1
+    assert [r["design"] for r in out["designs"]] == ["default", "narrow"]
+    assert out["mean_difference"] == np.mean([r["difference"] for r in out["designs"]])

@@ -8,6 +8,7 @@ import json
 import click
 
 from policies.checkpoint import check
+from policies.finetune_task import FineTuneTask
 from policies.trpo import TRPOConfig
 from roach_design.bench import (
     BATCH_TARGET_S,
@@ -117,14 +118,16 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
 @click.option("--policy", "policy_dir", default="policies/base", show_default=True, type=click.Path())
 @click.option("--episodes", default=200, show_default=True, type=EPISODES)
 @click.option("--seed", default=0, show_default=True, type=SEED)
+@click.option("--finetune-seed", default=FineTuneTask.seed, show_default=True, type=SEED,
+              help="seed of every fine-tune (a trial's budget otherwise); --seed picks the episodes")
 @click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--json", "as_json", is_flag=True)
-def bench_finetune_cmd(panel, policy_dir, episodes, seed, workers, as_json) -> None:
+def bench_finetune_cmd(panel, policy_dir, episodes, seed, finetune_seed, workers, as_json) -> None:
     """Does the per-design fine-tune help? Zero-shot vs fine-tuned on a panel of designs, paired."""
 
     load_panel(panel)
     check(policy_dir)
-    res = bench_finetune(panel, policy_dir, episodes, seed, workers)
+    res = bench_finetune(panel, policy_dir, episodes, seed, workers, FineTuneTask(seed=finetune_seed))
     if as_json:
         click.echo(_json(res))
         return
