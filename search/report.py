@@ -90,11 +90,13 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     target = (lambda t: t.values[0]) if len(spec.directions) > 1 else None
     target_name = "success rate"
-    plots = {"history": (_png(vm.plot_optimization_history), vis.plot_optimization_history),
-             "slice": (_slice_png, vis.plot_slice)}
+    plots = {}  # none before a completed trial: empty axes and matplotlib's warnings
+    if complete:
+        plots = {"history": (_png(vm.plot_optimization_history), vis.plot_optimization_history),
+                 "slice": (_slice_png, vis.plot_slice)}
     if len(complete) >= 2:
         plots["importances"] = (_png(vm.plot_param_importances), vis.plot_param_importances)
-    if len(spec.directions) > 1:
+    if complete and len(spec.directions) > 1:
         plots["pareto"] = (_png(vm.plot_pareto_front), vis.plot_pareto_front)
     notes = []
     for key, (png_fn, html_fn) in plots.items():
@@ -115,7 +117,10 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
         notes.append("- Pareto front of screening success against the magnets' mass (computed from the trials; "
                      "the study optimised success alone): " + ", ".join(
                          f"#{n} {v:.1%} at {m * 1000:.2f} g" for n, v, m in front))
-    files["success_vs_params_png"] = _success_vs_params(name, spec, out / "success_vs_params.png")
+    if complete:
+        files["success_vs_params_png"] = _success_vs_params(name, spec, out / "success_vs_params.png")
+    else:
+        notes.append("- No plots: they are drawn from completed trials (`roach-design study run NAME`).")
     best_lines = _result_lines(name, storage)
     st = studies.status(name, storage)
     if "best" in st:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import optuna
 import pytest
@@ -85,6 +87,11 @@ top_k = 1
 episodes = 2
 """)
     studies.create("rep", spec)
+    with warnings.catch_warnings(record=True) as seen:  # before any trial: a report that says so, no empty plots
+        warnings.simplefilter("always")
+        early = report("rep", tmp_path / "early")
+    assert sorted(early) == ["index"] and "No completed trial yet" in early["index"].read_text()
+    assert "No plots" in early["index"].read_text() and not [w for w in seen if "artists" in str(w.message)]
     st = studies.run("rep", 3, sampling_workers=0)
     studies.confirm("rep", sampling_workers=0)
     assert all(t.state == optuna.trial.TrialState.COMPLETE for t in st.trials)
