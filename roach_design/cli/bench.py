@@ -135,7 +135,8 @@ def bench_finetune_cmd(panel, policy_dir, episodes, seed, finetune_seed, workers
     for r in res["designs"]:
         click.echo(f"{r['design']:<22} {r['zero_shot']:9.1%} {r['fine_tuned']:7.1%} {r['difference']:+7.1%}  "
                    f"{r['ci95'][0]:+.1%} to {r['ci95'][1]:+.1%}  {r['mcnemar_p']:7.3f} {r['finetune_s']:5.0f}")
-    click.echo(f"mean difference {res['mean_difference']:+.1%} (target >= +5 points), significantly worse: "
+    click.echo(f"{res['episodes']} episodes of seed {res['seed']} a design, fine-tune seed {res['finetune']['seed']}: "
+               f"mean difference {res['mean_difference']:+.1%} (target >= +5 points), significantly worse: "
                f"{', '.join(res['significantly_worse']) or 'none'}; slowest fine-tune {res['max_finetune_s']:.0f} s "
                f"(target <= 60 s)")
 
