@@ -44,12 +44,21 @@ def _face_friction(model: mujoco.MjModel) -> float:
     return float(model.pair_friction[list(model.pair_geom1).index(face), 0])
 
 
+PULL_LOSSES = (0.1, 0.2)  # the pull changes the build sheet prices in millimetres of gap
+
+
+def _gap_for_pull(gaps: np.ndarray, force: np.ndarray, target_n: float) -> float:
+    """The plates' gap at which the scene's pull curve (falling with the gap) has fallen to ``target_n``."""
+    return float(np.interp(target_n, force[::-1], gaps[::-1]))
+
+
 def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
     """The magnet as a part to buy, and the pull the scene applies (read back from the file)."""
     mg = design.magnets
     gaps = np.array(model.numeric("magnet_gap_m").data)
     force = np.array(model.numeric("magnet_force_n").data)
     pull = {g: float(np.interp(g, gaps, force, right=0.0)) for g in (0.0, 0.002)}
+    lost = {f: _gap_for_pull(gaps, force, (1 - f) * pull[0.0]) for f in PULL_LOSSES}
     head = ["| quantity | value |", "| --- | --- |"]
     if mg.model == "paper":
         return head + [
@@ -68,6 +77,10 @@ def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
         f"| pull of one pair, plates touching | {pull[0.0]:.3f} N |",
         f"| pull of one pair, plates 2 mm apart | {pull[0.002]:.3f} N |",
         f"| break-away force, both pairs | {2 * pull[0.0]:.3f} N |",
+        "| extra gap between the plates (thicker plates, a face set back) that loses "
+        + " / ".join(f"{f:.0%}" for f in PULL_LOSSES) + " of the contact pull | "
+        + " / ".join(f"{lost[f]*1000:.2f} mm" for f in PULL_LOSSES)
+        + " (the climbs depend on the pull: README, \"Arena and contacts\") |",
         f"| friction, face plate on face plate | {_face_friction(model):.2f} (as simulated) |",
         f"| mass of one switchable magnet (NdFeB + AlNiCo + {mg.holder_mass_kg*1000:.1f} g holder) | "
         f"{mg.magnet_mass_kg*1000:.2f} g; the robot's 51.3 g does not include it |",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import textwrap
@@ -12,6 +13,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from mjcf_builder.magnet_check import magnetostatic_pull
 from mjcf_builder.physics import SHELL_FRICTION
 from mjcf_builder.robot import LEG_SEGMENTS, POSITIONS, SIDES
 from mjcf_builder.runtime import has_warning, quat_to_euler
@@ -424,4 +426,10 @@ def test_export_command_writes_scene_design_and_build_sheet(tmp_path) -> None:
     # the contact values a builder must reproduce, read back from the scene (the climbs depend on the shell's)
     assert f"against the other robot's shell and legs | {SHELL_FRICTION:.2f}" in sheet
     assert f"face plate on face plate | {MAGNET_FACE_FRICTION:.2f}" in sheet
+    # the pull's tolerance in millimetres of gap, checked against magnetostatics (magpylib), not the scene's table
+    row = next(line for line in sheet.splitlines() if line.startswith("| extra gap between the plates"))
+    gaps_mm = [float(v) for v in re.findall(r"([0-9.]+) mm", row.split("|")[2])]
+    contact = magnetostatic_pull(design, (0.0,))[0]
+    kept = magnetostatic_pull(design, tuple(g / 1000 for g in gaps_mm)) / contact
+    assert "10% / 20%" in row and kept == pytest.approx([0.9, 0.8], abs=0.01) and 0.1 < gaps_mm[0] < gaps_mm[1]
     mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
