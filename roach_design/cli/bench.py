@@ -119,7 +119,8 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
 @click.option("--episodes", default=200, show_default=True, type=EPISODES)
 @click.option("--seed", default=0, show_default=True, type=SEED)
 @click.option("--finetune-seed", default=FineTuneTask.seed, show_default=True, type=SEED,
-              help="seed of every fine-tune (a trial's budget otherwise); --seed picks the episodes")
+              help="seed of each design's fine-tune (its budget, horizon and KL stay a trial's); "
+                   "--seed picks the episodes")
 @click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--json", "as_json", is_flag=True)
 def bench_finetune_cmd(panel, policy_dir, episodes, seed, finetune_seed, workers, as_json) -> None:
