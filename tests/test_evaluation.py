@@ -213,9 +213,10 @@ def test_the_machine_is_written_beside_the_numbers(tmp_path) -> None:
     assert json.loads(bench.output)["machine"] == m  # a bench's numbers name their machine too
 
 
-def test_bench_finetune_fine_tunes_each_panel_design_with_the_seed_it_is_given(tmp_path, monkeypatch) -> None:
-    """`bench finetune --finetune-seed` is a second draw of a trial's fine-tune: that seed reaches every fine-tune
-    and nothing else of the task changes (the budget is cut below only to keep the test short)."""
+def test_bench_finetune_fine_tunes_each_panel_design_with_the_seed_and_kl_it_is_given(tmp_path, monkeypatch) -> None:
+    """`bench finetune --finetune-seed` is a second draw of a trial's fine-tune, `--max-kl` a trial with another
+    trust region: both reach every fine-tune and nothing else of the task changes (the budget is cut below only
+    to keep the test short)."""
     from dataclasses import replace
 
     from click.testing import CliRunner
@@ -235,10 +236,10 @@ def test_bench_finetune_fine_tunes_each_panel_design_with_the_seed_it_is_given(t
 
     monkeypatch.setattr(bench_module, "fine_tune", short)
     res = CliRunner().invoke(main, ["bench", "finetune", "--panel", str(panel), "--policy", str(tmp_path / "base"),
-                                    "--episodes", "1", "--seed", "4", "--finetune-seed", "7", "--workers", "0",
-                                    "--json"], catch_exceptions=False)
+                                    "--episodes", "1", "--seed", "4", "--finetune-seed", "7", "--max-kl", "0.03",
+                                    "--workers", "0", "--json"], catch_exceptions=False)
     out = json.loads(res.output)
-    trial_task = replace(bench_module.FineTuneTask(), seed=7)
+    trial_task = replace(bench_module.FineTuneTask(), seed=7, max_kl=0.03)
     assert tasks == [(Design().arena.channel_width_m, trial_task), (0.12, trial_task)]
     assert out["finetune"]["seed"] == 7 and out["seed"] == 4 and out["episodes"] == 1
     assert [r["design"] for r in out["designs"]] == ["default", "narrow"]

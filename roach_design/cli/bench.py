@@ -26,7 +26,7 @@ from roach_design.bench import (
     bench_trpo_gym,
     load_panel,
 )
-from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS
+from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS, finetune_max_kl_option
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.machine import machine
 from search.spec import load_spec
@@ -119,16 +119,17 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
 @click.option("--episodes", default=200, show_default=True, type=EPISODES)
 @click.option("--seed", default=0, show_default=True, type=SEED)
 @click.option("--finetune-seed", default=FineTuneTask.seed, show_default=True, type=SEED,
-              help="seed of each design's fine-tune (its budget, horizon and KL stay a trial's); "
+              help="seed of each design's fine-tune (its budget and horizon stay a trial's); "
                    "--seed picks the episodes")
+@finetune_max_kl_option
 @click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--json", "as_json", is_flag=True)
-def bench_finetune_cmd(panel, policy_dir, episodes, seed, finetune_seed, workers, as_json) -> None:
+def bench_finetune_cmd(panel, policy_dir, episodes, seed, finetune_seed, max_kl, workers, as_json) -> None:
     """Does the per-design fine-tune help? Zero-shot vs fine-tuned on a panel of designs, paired."""
 
     load_panel(panel)
     check(policy_dir)
-    res = bench_finetune(panel, policy_dir, episodes, seed, workers, FineTuneTask(seed=finetune_seed))
+    res = bench_finetune(panel, policy_dir, episodes, seed, workers, FineTuneTask(seed=finetune_seed, max_kl=max_kl))
     if as_json:
         click.echo(_json(res))
         return
@@ -136,7 +137,8 @@ def bench_finetune_cmd(panel, policy_dir, episodes, seed, finetune_seed, workers
     for r in res["designs"]:
         click.echo(f"{r['design']:<22} {r['zero_shot']:9.1%} {r['fine_tuned']:7.1%} {r['difference']:+7.1%}  "
                    f"{r['ci95'][0]:+.1%} to {r['ci95'][1]:+.1%}  {r['mcnemar_p']:7.3f} {r['finetune_s']:5.0f}")
-    click.echo(f"{res['episodes']} episodes of seed {res['seed']} a design, fine-tune seed {res['finetune']['seed']}: "
+    click.echo(f"{res['episodes']} episodes of seed {res['seed']} a design, fine-tune seed {res['finetune']['seed']}, "
+               f"KL {res['finetune']['max_kl']:g}: "
                f"mean difference {res['mean_difference']:+.1%} (target >= +5 points), significantly worse: "
                f"{', '.join(res['significantly_worse']) or 'none'}; slowest fine-tune {res['max_finetune_s']:.0f} s "
                f"(target <= 60 s)")

@@ -61,6 +61,7 @@ HORIZON = Finite(0.0, MAX_HORIZON_S, low_open=True)
 SECONDS = Finite(0.0, 1e8, low_open=True)
 PORT = click.IntRange(1, 65535)
 PIXELS = click.IntRange(16, 4096)
+MAX_KL = Finite(0.0, 1.0, low_open=True)  # TRPO's trust region (mean KL per update)
 
 
 def check_writable_dir(option: str, path: str | Path) -> Path:
@@ -103,6 +104,14 @@ def out_dir_callback(ctx: click.Context, param: click.Parameter, value: str | No
 def out_dir_option(required: bool = True, help: str = "output folder") -> Any:
     return click.option("--out", "out_dir", required=required, default=None, type=click.Path(file_okay=False),
                         callback=out_dir_callback, help=help)
+
+
+def finetune_max_kl_option(f: Any) -> Any:
+    """``--max-kl`` of a per-design fine-tune, defaulting to a trial's (``FineTuneTask.max_kl``)."""
+    from policies.finetune_task import FineTuneTask
+
+    return click.option("--max-kl", default=FineTuneTask.max_kl, show_default=True, type=MAX_KL,
+                        help="trust region of each fine-tune step (mean KL)")(f)
 
 
 def design_option(help: str = "design TOML (none: the built-in default, which `roach-design design` prints)") -> Any:

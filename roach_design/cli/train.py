@@ -17,11 +17,13 @@ from roach_design.cli.common import (
     EPISODES,
     HORIZON,
     ITERATIONS,
+    MAX_KL,
     SEED,
     WORKERS,
     Finite,
     check_writable_dir,
     design_option,
+    finetune_max_kl_option,
     load_design,
 )
 from roach_design.core.errors import OptionError
@@ -53,7 +55,7 @@ def _stage_iterations(items: tuple[str, ...]) -> dict[str, int]:
 @click.option("--batch", "batch_actions", default=TRPOConfig.batch_actions, show_default=True, type=BATCH,
               help="actions per TRPO batch")
 @click.option("--init-log-std", default=TRPOConfig.init_log_std, show_default=True, type=Finite(-10.0, 2.0))
-@click.option("--max-kl", default=TRPOConfig.max_kl, show_default=True, type=Finite(0.0, 1.0, low_open=True),
+@click.option("--max-kl", default=TRPOConfig.max_kl, show_default=True, type=MAX_KL,
               help="TRPO's trust region (mean KL per update)")
 @click.option("--select/--no-select", default=True, show_default=True,
               help="end by keeping the stage whose policy climbs best on validation episodes")
@@ -122,8 +124,7 @@ def train_select_cmd(out_dir, curriculum, episodes, workers) -> None:
 @click.option("--horizon", "horizon_s", default=FineTuneTask.horizon_s, show_default=True, type=HORIZON,
               help="seconds per training episode")
 @click.option("--seed", default=FineTuneTask.seed, show_default=True, type=SEED)
-@click.option("--max-kl", default=FineTuneTask.max_kl, show_default=True, type=Finite(0.0, 1.0, low_open=True),
-              help="trust region of each fine-tune step (mean KL)")
+@finetune_max_kl_option
 @click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
 def train_finetune_cmd(policy_dir, design_path, iterations, batch_actions, scenario, horizon_s, seed, max_kl, workers,
