@@ -15,6 +15,7 @@ from typing import Any
 
 import click
 
+from policies.finetune_task import FineTuneTask
 from roach_design.core.design import Design
 from roach_design.core.errors import OptionError
 from roach_design.core.limits import (
@@ -108,8 +109,6 @@ def out_dir_option(required: bool = True, help: str = "output folder") -> Any:
 
 def finetune_max_kl_option(f: Any) -> Any:
     """``--max-kl`` of a per-design fine-tune, defaulting to a trial's (``FineTuneTask.max_kl``)."""
-    from policies.finetune_task import FineTuneTask
-
     return click.option("--max-kl", default=FineTuneTask.max_kl, show_default=True, type=MAX_KL,
                         help="trust region of each fine-tune step (mean KL)")(f)
 
