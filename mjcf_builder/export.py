@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 
 from mjcf_builder.drawing import draw_views
+from mjcf_builder.magnet_check import PULL_LOSSES, gap_for_pull_loss
 from mjcf_builder.scene import FRONT, NAMES, Scene
 from roach_design.core.design import Design
 from roach_design.core.materials import GRADES
@@ -44,21 +45,12 @@ def _face_friction(model: mujoco.MjModel) -> float:
     return float(model.pair_friction[list(model.pair_geom1).index(face), 0])
 
 
-PULL_LOSSES = (0.1, 0.2)  # the pull changes the build sheet prices in millimetres of gap
-
-
-def _gap_for_pull(gaps: np.ndarray, force: np.ndarray, target_n: float) -> float:
-    """The plates' gap at which the scene's pull curve (falling with the gap) has fallen to ``target_n``."""
-    return float(np.interp(target_n, force[::-1], gaps[::-1]))
-
-
 def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
     """The magnet as a part to buy, and the pull the scene applies (read back from the file)."""
     mg = design.magnets
     gaps = np.array(model.numeric("magnet_gap_m").data)
     force = np.array(model.numeric("magnet_force_n").data)
     pull = {g: float(np.interp(g, gaps, force, right=0.0)) for g in (0.0, 0.002)}
-    lost = {f: _gap_for_pull(gaps, force, (1 - f) * pull[0.0]) for f in PULL_LOSSES}
     head = ["| quantity | value |", "| --- | --- |"]
     if mg.model == "paper":
         return head + [
@@ -66,6 +58,7 @@ def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
             f"| pull and break-away force per pair | {pull[0.0]:.3f} N, constant up to "
             f"{mg.paper_range_m*1000:.1f} mm |",
         ]
+    lost = {f: gap_for_pull_loss(design, f) for f in PULL_LOSSES}
     shape = (f"disc {mg.diameter_m*1000:g} mm diameter x {mg.thickness_m*1000:g} mm" if mg.shape == "disc"
              else f"block {mg.diameter_m*1000:g} x {mg.diameter_m*1000:g} x {mg.thickness_m*1000:g} mm")
     return head + [

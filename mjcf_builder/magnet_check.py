@@ -7,11 +7,12 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from mjcf_builder.magnetics import MagnetSpec, force_curve
+from mjcf_builder.magnetics import force_curve, smallest_gap_for_force
 from mjcf_builder.runtime import SceneIndex
-from mjcf_builder.scene import compile_model
+from mjcf_builder.scene import compile_model, magnet_spec
 from roach_design.core.design import Design
 
+PULL_LOSSES = (0.1, 0.2)  # the pull changes priced in millimetres of gap (build sheet, `roach-design magnets`)
 REPORT_GAPS_M = tuple(round(0.001 * g, 4) for g in (0, 0.5, 1, 1.5, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40))
 
 
@@ -20,8 +21,19 @@ def magnetostatic_pull(design: Design, gaps_m: tuple[float, ...]) -> np.ndarray:
     mg = design.magnets
     if mg.model == "paper":
         return np.where(np.asarray(gaps_m) <= mg.paper_range_m, mg.paper_pull_force_n, 0.0)
-    spec = MagnetSpec(mg.shape, mg.diameter_m, mg.thickness_m, mg.grade)
-    return force_curve(spec, [g + 2 * mg.cover_m for g in gaps_m])
+    return force_curve(magnet_spec(mg), [g + 2 * mg.cover_m for g in gaps_m])
+
+
+def gap_for_pull_loss(design: Design, loss: float) -> float:
+    """Extra face-plate gap (m) that costs ``loss`` (a fraction) of the contact pull, by magnetostatics:
+    what a builder's thicker plate or set-back face does to the pull the climbs depend on."""
+    mg = design.magnets
+    if mg.model == "paper":
+        raise ValueError("the paper's idealised connection has a constant pull: no gap loses a fraction of it")
+    if not 0.0 < loss < 1.0:
+        raise ValueError(f"loss must be a fraction between 0 and 1 (exclusive), got {loss!r}")
+    contact = float(magnetostatic_pull(design, (0.0,))[0])
+    return smallest_gap_for_force(magnet_spec(mg), (1.0 - loss) * contact) - 2 * mg.cover_m
 
 
 def simulated_pull(design: Design, gaps_m: tuple[float, ...]) -> np.ndarray:
@@ -58,4 +70,7 @@ def magnet_report(design: Design, gaps_m: tuple[float, ...] = REPORT_GAPS_M) -> 
         "pull_at_2mm_n": float(magnetostatic_pull(design, (0.002,))[0]),
         # both pairs face to face: what a straight pull must exceed to part the robots
         "break_away_n": 2 * contact,
+        # a thicker plate or a face set back by this much costs that share of the pull
+        "extra_gap_for_pull_loss_m": ({} if mg.model == "paper"
+                                      else {f"{f:g}": gap_for_pull_loss(design, f) for f in PULL_LOSSES}),
     }

@@ -34,12 +34,17 @@ HOLDER_DEPTH_M = 0.012  # the collision face's depth: magnet plus holder behind 
 PAPER_EDGE_M = 0.0005  # the paper's constant pull falls to zero over this much beyond its range
 
 
+def magnet_spec(mg: MagnetDesign) -> MagnetSpec:
+    """The bare magnet of a physical design, as magnetostatics sees it (no plate, no switch)."""
+    return MagnetSpec(mg.shape, mg.diameter_m, mg.thickness_m, mg.grade)
+
+
 def magnet_curve(mg: MagnetDesign) -> tuple[np.ndarray, np.ndarray]:
     """(face gaps, pull of one pair) that the scene applies; the last point pulls nothing."""
     if mg.model == "paper":
         gaps = np.array([0.0, mg.paper_range_m, mg.paper_range_m + PAPER_EDGE_M])
         return gaps, np.array([mg.paper_pull_force_n, mg.paper_pull_force_n, 0.0])
-    spec = MagnetSpec(mg.shape, mg.diameter_m, mg.thickness_m, mg.grade)
+    spec = magnet_spec(mg)
     # the plates keep the magnets themselves 2 x cover apart when the plates touch
     force = np.array(cached_force_curve(spec, tuple(g + 2 * mg.cover_m for g in CURVE_GAPS_M)), dtype=float)
     # cut at 30 mm: 0.08% of the contact pull is dropped for the default 10 x 2 mm disc,

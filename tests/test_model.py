@@ -13,11 +13,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjcf_builder.magnet_check import magnetostatic_pull
+from mjcf_builder.magnet_check import magnet_report, magnetostatic_pull
 from mjcf_builder.physics import SHELL_FRICTION
 from mjcf_builder.robot import LEG_SEGMENTS, POSITIONS, SIDES
 from mjcf_builder.runtime import has_warning, quat_to_euler
-from mjcf_builder.scene import Scene
+from mjcf_builder.scene import Scene, magnet_spec
 from roach_design.core.design import Design, bounds, clamp_to_bounds, field_info, numeric_paths
 from roach_design.core.materials import MAGNET_FACE_FRICTION
 
@@ -152,10 +152,10 @@ def _pull_at(make_sim, gap: float, **over) -> tuple[float, float]:
 ])
 def test_simulated_magnet_force_follows_magnetostatics(make_sim, magnet) -> None:
     """At face gaps 0 to 20 mm within 10% of magpylib's force; beyond 20 mm under 2% of contact."""
-    from mjcf_builder.magnetics import MagnetSpec, force_curve
+    from mjcf_builder.magnetics import force_curve
 
     mg = FLAT.replace(**magnet).magnets
-    spec = MagnetSpec(mg.shape, mg.diameter_m, mg.thickness_m, mg.grade)
+    spec = magnet_spec(mg)
     contact = force_curve(spec, [2 * mg.cover_m])[0]
     for gap in (1e-5, 0.001, 0.002, 0.005, 0.010, 0.020):
         simulated, _ = _pull_at(make_sim, gap, **magnet)
@@ -431,5 +431,8 @@ def test_export_command_writes_scene_design_and_build_sheet(tmp_path) -> None:
     gaps_mm = [float(v) for v in re.findall(r"([0-9.]+) mm", row.split("|")[2])]
     contact = magnetostatic_pull(design, (0.0,))[0]
     kept = magnetostatic_pull(design, tuple(g / 1000 for g in gaps_mm)) / contact
-    assert "10% / 20%" in row and kept == pytest.approx([0.9, 0.8], abs=0.01) and 0.1 < gaps_mm[0] < gaps_mm[1]
+    assert "10% / 20%" in row and kept == pytest.approx([0.9, 0.8], abs=0.005) and 0.1 < gaps_mm[0] < gaps_mm[1]
+    # one definition: `roach-design magnets` reports the same extra gaps
+    assert [f"{g * 1000:.2f}" for g in magnet_report(design)["extra_gap_for_pull_loss_m"].values()] == [
+        f"{g:.2f}" for g in gaps_mm]
     mujoco.MjModel.from_xml_path(str(out / "scene.xml"))

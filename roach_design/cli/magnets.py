@@ -45,6 +45,9 @@ def magnets_cmd(design_path: str | None, as_json: bool, out_dir: str | None) -> 
         return
     click.echo(f"{rep['model']} magnets: contact {rep['contact_pull_n']:.3f} N, 2 mm {rep['pull_at_2mm_n']:.3f} N a "
                f"pair, break-away {rep['break_away_n']:.3f} N (two pairs)")
+    if lost := rep["extra_gap_for_pull_loss_m"]:
+        click.echo("extra face gap that loses " + ", ".join(
+            f"{float(f):.0%} of the contact pull: {g * 1000:.2f} mm" for f, g in lost.items()))
     click.echo("  gap mm   magnetostatic N   simulated N")
     for g, a, b in zip(rep["gaps_m"], rep["magnetostatic_n"], rep["simulated_n"], strict=True):
         click.echo(f"  {g * 1000:6.1f}   {a:15.4f}   {b:11.4f}")
