@@ -19,11 +19,11 @@ from policies.finetune import FineTuneTask, fine_tune
 from policies.networks import GaussianMLPPolicy, PolicySnapshot, RunningNorm
 from policies.trpo import TRPO, LocalSampler, TRPOConfig
 from roach_design.core.design import Design, read_toml
-from roach_design.core.errors import SpecError, UserError
+from roach_design.core.errors import OptionError, SpecError, UserError
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
-from roach_design.evaluation.evaluate import evaluate, paired
-from roach_design.evaluation.stats import wilson_interval
+from roach_design.evaluation.evaluate import evaluate, paired, reached
+from roach_design.evaluation.stats import paired_difference, wilson_interval
 from roach_design.sim.env import ACT_DIM, FRAME_SKIP, ClimbEnv, EnvConfig
 from roach_design.sim.obs import OBS_DIM
 from roach_design.sim.sampling import Actor, Sampler, run_path
@@ -213,12 +213,65 @@ def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, s
             c = paired(tuned, zero)
             rows.append({"design": name, "zero_shot": c["b_success"], "fine_tuned": c["a_success"],
                          "difference": c["difference"], "ci95": c["paired_ci95"], "mcnemar_p": c["mcnemar_p"],
-                         "finetune_s": ft_s})
+                         "finetune_s": ft_s,
+                         # per episode in seed order, so two runs can be paired (compare_panels)
+                         "zero_shot_outcomes": _bits(reached(zero)), "fine_tuned_outcomes": _bits(reached(tuned))})
     mean_diff = float(np.mean([r["difference"] for r in rows]))
     worse = [r["design"] for r in rows if r["ci95"][1] < 0]
     return {"policy": str(policy), "episodes": episodes, "seed": seed, "finetune": task.__dict__, "designs": rows,
             "mean_difference": mean_diff, "significantly_worse": worse,
             "max_finetune_s": max(r["finetune_s"] for r in rows)}
+
+
+def _bits(outcomes: list[bool]) -> str:
+    return "".join("1" if o else "0" for o in outcomes)
+
+
+PAIRED_KEYS = ("policy", "episodes", "seed")  # what two panel runs must share to be paired episode by episode
+
+
+def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_name: str = "B") -> dict[str, Any]:
+    """Two ``bench finetune`` runs on the same episodes (another fine-tune seed, KL or budget):
+    B's fine-tuned minus A's, paired per episode for each design, and pooled over the panel (its
+    designs' episodes are distinct starts, so the pooled McNemar test is one paired test).
+
+    The runs' zero-shot outcomes must agree episode by episode: that is what shows the episodes
+    are the same ones, so a policy or panel that changed between the runs is refused."""
+    for key in PAIRED_KEYS:
+        if a.get(key) != b.get(key):
+            raise OptionError(f"{b_name}: {key}", b.get(key), f"the same as {a_name}'s ({a.get(key)!r}): "
+                              "only runs on the same episodes pair")
+    designs = {}
+    for name, run in ((a_name, a), (b_name, b)):
+        rows = run.get("designs") or []
+        for r in rows:
+            if "fine_tuned_outcomes" not in r:
+                raise OptionError(f"{name}: designs.{r.get('design')}.fine_tuned_outcomes", "missing",
+                                  "per-episode outcomes, which 'roach-design bench finetune --json' writes "
+                                  "since 2026-12-21: run it again")
+        designs[name] = {r["design"]: r for r in rows}
+    if list(designs[a_name]) != list(designs[b_name]):
+        raise OptionError(f"{b_name}: designs", list(designs[b_name]), f"the same panel as {a_name}'s "
+                          f"({list(designs[a_name])})")
+    rows, pooled_a, pooled_b = [], [], []
+    for design, ra in designs[a_name].items():
+        rb = designs[b_name][design]
+        if ra["zero_shot_outcomes"] != rb["zero_shot_outcomes"]:
+            raise OptionError(f"{b_name}: designs.{design}.zero_shot_outcomes", "differs episode by episode",
+                              f"the same as {a_name}'s: the zero-shot policy met other episodes")
+        fa = [c == "1" for c in ra["fine_tuned_outcomes"]]
+        fb = [c == "1" for c in rb["fine_tuned_outcomes"]]
+        d = paired_difference(fb, fa)
+        rows.append({"design": design, "a_fine_tuned": sum(fa) / len(fa), "b_fine_tuned": sum(fb) / len(fb),
+                     "difference": d["difference"], "ci95": d["ci95"], "mcnemar_p": d["mcnemar_p"]})
+        pooled_a += fa
+        pooled_b += fb
+    pooled = paired_difference(pooled_b, pooled_a)
+    return {"a": {"finetune": a.get("finetune"), "mean_difference": a.get("mean_difference")},
+            "b": {"finetune": b.get("finetune"), "mean_difference": b.get("mean_difference")},
+            "episodes": a["episodes"], "seed": a["seed"], "designs": rows,
+            "pooled": {"difference": pooled["difference"], "ci95": pooled["ci95"], "mcnemar_p": pooled["mcnemar_p"],
+                       "episodes": pooled["episodes"]}}
 
 
 def bench_scale(spec_path: str, trials: int = 4) -> dict[str, Any]:

@@ -244,3 +244,46 @@ def test_bench_finetune_fine_tunes_each_panel_design_with_the_seed_and_kl_it_is_
     assert out["finetune"]["seed"] == 7 and out["seed"] == 4 and out["episodes"] == 1
     assert [r["design"] for r in out["designs"]] == ["default", "narrow"]
     assert out["mean_difference"] == np.mean([r["difference"] for r in out["designs"]])
+    # per-episode outcomes, in seed order, for pairing two runs (bench compare)
+    for r in out["designs"]:
+        assert [r["zero_shot_outcomes"].count("1"), r["fine_tuned_outcomes"].count("1")] == [
+            r["zero_shot"] * 1, r["fine_tuned"] * 1] and len(r["fine_tuned_outcomes"]) == 1
+    same = bench_module.compare_panels(out, out)
+    assert same["pooled"]["difference"] == 0.0 and same["pooled"]["episodes"] == 2
+
+
+def _panel_run(kl: float, tuned: dict[str, str], zero: str = "1100110011", seed: int = 2) -> dict:
+    return {"policy": "policies/base", "episodes": len(zero), "seed": seed, "mean_difference": 0.0,
+            "finetune": {"seed": 1, "max_kl": kl, "iterations": 4, "batch_actions": 2000},
+            "designs": [{"design": d, "zero_shot_outcomes": zero, "fine_tuned_outcomes": t} for d, t in tuned.items()]}
+
+
+def test_bench_compare_pairs_two_panel_runs_per_episode_and_refuses_runs_on_other_episodes(tmp_path) -> None:
+    """B's fine-tuned minus A's on the same episodes, per design and pooled; the zero-shot outcomes prove the
+    episodes are the same ones, so runs of another seed, panel or policy are refused before any number."""
+    from click.testing import CliRunner
+
+    from roach_design.cli import main
+    from roach_design.evaluation.stats import paired_difference
+
+    a = _panel_run(0.01, {"default": "1100110011", "nose": "0000110000"})
+    b = _panel_run(0.03, {"default": "1110110011", "nose": "1111110000"})
+    files = {}
+    for name, run in {"a": a, "b": b, "seed3": _panel_run(0.03, {"default": "1" * 10}, seed=3),
+                      "other_zero": _panel_run(0.03, {"default": "1" * 10, "nose": "1" * 10}, zero="1" * 10),
+                      "old": {**a, "designs": [{"design": "default"}]}}.items():
+        files[name] = tmp_path / f"{name}.json"
+        files[name].write_text(json.dumps(run))
+    res = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files["b"]), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    nose = paired_difference([c == "1" for c in "1111110000"], [c == "1" for c in "0000110000"])
+    assert [r["design"] for r in out["designs"]] == ["default", "nose"]
+    assert out["designs"][0]["difference"] == pytest.approx(0.1) and out["designs"][1]["difference"] == 0.4
+    assert out["designs"][1]["mcnemar_p"] == nose["mcnemar_p"] and out["pooled"]["episodes"] == 20
+    assert out["pooled"]["difference"] == pytest.approx(0.25)
+    text = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files["b"])]).output
+    assert "KL 0.01" in text and "KL 0.03" in text and "pooled" in text
+    for name, field in (("seed3", "seed"), ("other_zero", "zero_shot_outcomes"), ("old", "fine_tuned_outcomes")):
+        res = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files[name])])
+        assert res.exit_code == 2 and field in res.output and "Traceback" not in res.output, res.output

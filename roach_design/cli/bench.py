@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import json
+from pathlib import Path
 
 import click
 
@@ -24,9 +25,11 @@ from roach_design.bench import (
     bench_trial,
     bench_trpo,
     bench_trpo_gym,
+    compare_panels,
     load_panel,
 )
 from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS, finetune_max_kl_option
+from roach_design.core.errors import OptionError
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.machine import machine
 from search.spec import load_spec
@@ -142,6 +145,34 @@ def bench_finetune_cmd(panel, policy_dir, episodes, seed, finetune_seed, max_kl,
                f"mean difference {res['mean_difference']:+.1%} (target >= +5 points), significantly worse: "
                f"{', '.join(res['significantly_worse']) or 'none'}; slowest fine-tune {res['max_finetune_s']:.0f} s "
                f"(target <= 60 s)")
+
+
+@bench.command("compare")
+@click.argument("a_path", metavar="A.json", type=click.Path(exists=True, dir_okay=False))
+@click.argument("b_path", metavar="B.json", type=click.Path(exists=True, dir_okay=False))
+@click.option("--json", "as_json", is_flag=True)
+def bench_compare_cmd(a_path: str, b_path: str, as_json: bool) -> None:
+    """Two 'bench finetune --json' runs on the same episodes, paired: B's fine-tuned minus A's."""
+    runs = []
+    for path in (a_path, b_path):
+        try:
+            runs.append(json.loads(Path(path).read_text()))
+        except json.JSONDecodeError as exc:
+            raise OptionError(path, f"line {exc.lineno}: {exc.msg}", "the JSON 'bench finetune --json' prints") from exc
+    res = compare_panels(*runs, a_name=a_path, b_name=b_path)
+    if as_json:
+        click.echo(json.dumps(res))
+        return
+    label = {k: "seed {seed}, KL {max_kl:g}, {iterations} x {batch_actions}".format(**res[k]["finetune"]) for k in "ab"}
+    click.echo(f"A = {a_path} (fine-tune {label['a']})\nB = {b_path} (fine-tune {label['b']})")
+    click.echo(f"{'design':<22} {'A tuned':>8} {'B tuned':>8} {'B - A':>7}  {'paired 95% CI':<17} {'p':>7}")
+    for r in res["designs"] + [{"design": "pooled", **res["pooled"]}]:
+        rates = (f"{r['a_fine_tuned']:8.1%} {r['b_fine_tuned']:8.1%}" if "a_fine_tuned" in r
+                 else f"{'':8} {'':8}")
+        click.echo(f"{r['design']:<22} {rates} {r['difference']:+7.1%}  "
+                   f"{r['ci95'][0]:+.1%} to {r['ci95'][1]:+.1%}  {r['mcnemar_p']:7.3f}")
+    click.echo(f"{res['episodes']} episodes of seed {res['seed']} a design, paired per episode; pooled over "
+               f"{res['pooled']['episodes']} episodes")
 
 
 @bench.command("scale")
