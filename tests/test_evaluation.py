@@ -284,6 +284,9 @@ def test_bench_compare_pairs_two_panel_runs_per_episode_and_refuses_runs_on_othe
     assert out["pooled"]["difference"] == pytest.approx(0.25)
     text = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files["b"])]).output
     assert "KL 0.01" in text and "KL 0.03" in text and "pooled" in text
-    for name, field in (("seed3", "seed"), ("other_zero", "zero_shot_outcomes"), ("old", "fine_tuned_outcomes")):
+    files["list"] = tmp_path / "list.json"
+    files["list"].write_text("[1, 2]")
+    for name, field in (("seed3", "seed"), ("other_zero", "zero_shot_outcomes"), ("old", "fine_tuned_outcomes"),
+                        ("list", "'designs' list")):
         res = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files[name])])
         assert res.exit_code == 2 and field in res.output and "Traceback" not in res.output, res.output

@@ -156,9 +156,13 @@ def bench_compare_cmd(a_path: str, b_path: str, as_json: bool) -> None:
     runs = []
     for path in (a_path, b_path):
         try:
-            runs.append(json.loads(Path(path).read_text()))
-        except json.JSONDecodeError as exc:
-            raise OptionError(path, f"line {exc.lineno}: {exc.msg}", "the JSON 'bench finetune --json' prints") from exc
+            run = json.loads(Path(path).read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise OptionError(path, str(exc), "the JSON 'bench finetune --json' prints") from exc
+        if not isinstance(run, dict) or not isinstance(run.get("designs"), list):
+            raise OptionError(path, type(run).__name__, "the JSON object 'bench finetune --json' prints, "
+                              "with its 'designs' list")
+        runs.append(run)
     res = compare_panels(*runs, a_name=a_path, b_name=b_path)
     if as_json:
         click.echo(json.dumps(res))
