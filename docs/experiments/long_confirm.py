@@ -5,9 +5,9 @@ design gets the same budget, the same fine-tune seeds and the same fresh episode
 
 python docs/experiments/long_confirm.py SPEC TRIALS ITERATIONS BATCH [seeds=N] [episodes=N] [out=DIR] [against=DIR]
 
-TRIALS: a comma list of trials in docs/study-magnets-and-tether/confirmed_params.json (the
-committed study's confirmed designs, read from its slice plot; 0 is the baseline, always run
-first). seeds and episodes default to the spec's [confirm] (2 and 200). Prints a JSON line a
+TRIALS: a comma list of trials in docs/experiments/long_confirm_params_450888d.json (the
+confirmed designs of the design study's run at commit 450888d, read from that report's slice
+plot; 0 is the baseline, always run first). seeds and episodes default to the spec's [confirm] (2 and 200). Prints a JSON line a
 design as it finishes, each later one paired against the baseline on the same episodes, and
 keeps its episodes in ``out/trial-N/confirmation.json``; ``against=DIR`` also pairs each design
 with its own result in another run's folder (the same design at another budget). A finished
@@ -24,7 +24,7 @@ from roach_design.evaluation.stats import paired_difference
 from search.confirm import confirm_design
 from search.spec import load_spec
 
-PARAMS = Path(__file__).parents[1] / "study-magnets-and-tether" / "confirmed_params.json"
+PARAMS = Path(__file__).parent / "long_confirm_params_450888d.json"
 
 if __name__ == "__main__":
     spec_path, trials = sys.argv[1], [t for t in sys.argv[2].split(",") if t != "0"]

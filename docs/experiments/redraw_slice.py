@@ -1,6 +1,7 @@
 """Redraw a committed study report's slice.png from its slice.html, in today's layout.
 
-python docs/experiments/redraw_slice.py docs/study-magnets-and-tether 450888d
+python docs/experiments/redraw_slice.py REPORT_DIR COMMIT (e.g. a report drawn at 450888d, before
+the report's slice.png had three parameters a row)
 reads every trial's parameters and screening value from the report's interactive slice plot
 (Optuna's plotly figure: one panel a parameter, the marker colour the trial's number), puts
 them back into an in-memory Optuna study with the distributions of the study's spec at that
