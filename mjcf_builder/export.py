@@ -73,7 +73,7 @@ def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
         "| extra gap between the plates (thicker plates, a face set back) that loses "
         + " / ".join(f"{f:.0%}" for f in PULL_LOSSES) + " of the contact pull | "
         + " / ".join(f"{lost[f]*1000:.2f} mm" for f in PULL_LOSSES)
-        + " (the climbs depend on the pull: README, \"Arena and contacts\") |",
+        + " (by magnetostatics, magpylib; the climbs depend on the pull: README, \"Arena and contacts\") |",
         f"| friction, face plate on face plate | {_face_friction(model):.2f} (as simulated) |",
         f"| mass of one switchable magnet (NdFeB + AlNiCo + {mg.holder_mass_kg*1000:.1f} g holder) | "
         f"{mg.magnet_mass_kg*1000:.2f} g; the robot's 51.3 g does not include it |",
@@ -114,7 +114,7 @@ def build_sheet(design: Design, model: mujoco.MjModel) -> str:
         "",
         f"Design hash `{design.digest()}`. Positions are in each robot's body frame: x forward,",
         "y left, z up, origin on the hip (crank) axis at mid-length. Values are read from the",
-        "compiled MuJoCo model.",
+        "compiled MuJoCo model, unless a row names another source.",
         "",
         EVIDENCE_AT + " (both robots identical)",
         "",

@@ -7,11 +7,12 @@ python docs/experiments/long_confirm.py SPEC TRIALS ITERATIONS BATCH [seeds=N] [
 
 TRIALS: a comma list of trials in docs/experiments/long_confirm_params_450888d.json (the
 confirmed designs of the design study's run at commit 450888d, read from that report's slice
-plot; 0 is the baseline, always run first). seeds and episodes default to the spec's [confirm] (2 and 200). Prints a JSON line a
-design as it finishes, each later one paired against the baseline on the same episodes, and
-keeps its episodes in ``out/trial-N/confirmation.json``; ``against=DIR`` also pairs each design
-with its own result in another run's folder (the same design at another budget). A finished
-fine-tune in ``out`` is kept (the confirmation's own resume), so a re-run only re-evaluates.
+plot; 0 is the baseline, always run first). seeds and episodes default to the spec's
+[confirm] (2 and 200). Prints a JSON line a design as it finishes, each later one paired
+against the baseline on the same episodes, and keeps its episodes in
+``out/trial-N/confirmation.json``; ``against=DIR`` also pairs each design with its own
+result in another run's folder (the same design at another budget). A finished fine-tune
+in ``out`` is kept (the confirmation's own resume), so a re-run only re-evaluates.
 """
 
 import json
