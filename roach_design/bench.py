@@ -245,8 +245,8 @@ def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_na
     for name, run in ((a_name, a), (b_name, b)):
         rows = run.get("designs") or []
         for r in rows:
-            if "fine_tuned_outcomes" not in r:
-                raise OptionError(f"{name}: designs.{r.get('design')}.fine_tuned_outcomes", "missing",
+            if missing := [k for k in ("zero_shot_outcomes", "fine_tuned_outcomes") if k not in r]:
+                raise OptionError(f"{name}: designs.{r.get('design')}: {', '.join(missing)}", "missing",
                                   "per-episode outcomes, which 'roach-design bench finetune --json' writes "
                                   "since 2026-12-21: run it again")
         designs[name] = {r["design"]: r for r in rows}

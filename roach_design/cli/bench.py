@@ -159,9 +159,10 @@ def bench_compare_cmd(a_path: str, b_path: str, as_json: bool) -> None:
             run = json.loads(Path(path).read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise OptionError(path, str(exc), "the JSON 'bench finetune --json' prints") from exc
-        if not isinstance(run, dict) or not isinstance(run.get("designs"), list):
+        shaped = isinstance(run, dict) and isinstance(run.get("designs"), list)
+        if not (shaped and isinstance(run.get("finetune"), dict)):
             raise OptionError(path, type(run).__name__, "the JSON object 'bench finetune --json' prints, "
-                              "with its 'designs' list")
+                              "with its 'designs' list and 'finetune' task")
         runs.append(run)
     res = compare_panels(*runs, a_name=a_path, b_name=b_path)
     if as_json:
