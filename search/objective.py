@@ -18,7 +18,7 @@ from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.evaluation.evaluate import episodes_table, evaluate
 from roach_design.sim.sampling import Sampler
 from roach_design.sim.tasks import env_config_for
-from search.spec import StudySpec, secondary_value
+from search.spec import StudySpec, secondary_value, task_lines
 from search.store import ResultStore
 
 UNSTABLE_LIMIT = 0.5  # a design whose episodes blow up more often than this has failed
@@ -208,7 +208,7 @@ class Objective:
                                ("unstable_fraction", unstable), ("design_hash", design.digest())):
                 trial.set_user_attr(key, value)
             add_evidence(paths["build_sheet"], screening_evidence(s, spec.seed, task.iterations, task.batch_actions,
-                                                                  trial.study.study_name))
+                                                                  trial.study.study_name) + task_lines(spec, design))
             files = [paths["scene"], paths["build_sheet"], paths["views"], paths["design"], policy_dir / "weights.npz",
                      policy_dir / "checkpoint.json", *self._pictures(trial, design, actor, s["success_rate"],
                                                                    folder)]

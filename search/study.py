@@ -26,7 +26,7 @@ from roach_design.core.process import die_with_parent
 from search.confirm import COMPARISON_KEYS, CONFIRM_ATTR, evidence_lines, run_confirmation
 from search.confirm import summary as confirmation_summary
 from search.objective import Objective, TrialFailed, TrialTakenOver, trial_dir
-from search.spec import StudySpec, load_spec, parse_spec
+from search.spec import StudySpec, load_spec, parse_spec, task_lines
 from search.storage import STORAGE_ENV, make_storage, redact, without_password
 
 RUNS_ENV = "ROACH_DESIGN_RUNS"
@@ -414,7 +414,7 @@ def export_best(name: str, out_dir: str | Path, storage: str | None = None) -> l
     if stale not in [j[0] for j in jobs] and (stale / "evaluation.json").is_file():
         shutil.rmtree(stale)  # an earlier export's baseline: kept, it would claim a comparison this one does not make
     for folder, design, src, evaluation, evidence in jobs:
-        export_design(spec.conditions(design)[0], folder, evidence)
+        export_design(spec.conditions(design)[0], folder, (evidence or []) + task_lines(spec, design))
         shutil.copytree(src, folder / "policy", dirs_exist_ok=True)
         (folder / "evaluation.json").write_text(json.dumps(evaluation, indent=2, default=str) + "\n")
     return [j[0] for j in jobs]
