@@ -21,7 +21,7 @@ import pandas as pd  # noqa: E402
 from search import study as studies  # noqa: E402
 from search.confirm import NOT_SHOWN_WHY, VERDICT_TEXT, budget_sentence, p_text  # noqa: E402
 from search.objective import trial_dir  # noqa: E402
-from search.spec import secondary_value  # noqa: E402
+from search.spec import secondary_value, task_lines  # noqa: E402
 from search.store import ResultStore  # noqa: E402
 
 
@@ -123,6 +123,8 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
         notes.append("- No plots: they are drawn from completed trials (`roach-design study run NAME`).")
     best_lines = _result_lines(name, storage)
     st = studies.status(name, storage)
+    shown = spec.design(st["best"]["params"]) if "best" in st else spec.design(spec.baseline_params())
+    best_lines += task_lines(spec, shown, scene=False)
     if "best" in st:
         folder = trial_dir(studies.run_dir(name), st["best"]["trial"])
         for pic in ("design.png", "climb.mp4"):

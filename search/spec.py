@@ -399,10 +399,11 @@ def _arena_text(d: Design) -> str:
     return f"{obstacle}, " + (f"channel {a.channel_width_m * 1000:g} mm" if a.walls else "no walls")
 
 
-def task_lines(spec: StudySpec, design: Design) -> list[str]:
-    """The arenas and physics a study's rates are over, and which arena ``scene.xml`` holds: a
-    builder reading the sheet's Arena table ("step 40 mm") must not take a rate over 4-6 cm
-    steps and three channels for that one arena. Episode ``i`` runs in condition ``i mod n``."""
+def task_lines(spec: StudySpec, design: Design, scene: bool = True) -> list[str]:
+    """The arenas and physics a study's rates are over, and (``scene``: for a build sheet) which
+    arena ``scene.xml`` holds: a builder reading the sheet's Arena table ("step 40 mm") must not
+    take a rate over 4-6 cm steps and three channels for that one arena. Episode ``i`` runs in
+    condition ``i mod n``."""
     conds = spec.conditions(design)
     where = (f"in this arena ({_arena_text(conds[0])})" if len(conds) == 1 else
              f"episode i in condition i mod {len(conds)} of these {len(conds)}: "
@@ -413,7 +414,7 @@ def task_lines(spec: StudySpec, design: Design) -> list[str]:
     if spec.randomize:
         lines.append("Each episode draws its physics uniformly from: "
                      + ", ".join(f"{name} {lo:g} to {hi:g}" for name, lo, hi in spec.randomize) + ".")
-    if len(conds) > 1:
+    if scene and len(conds) > 1:
         lines.append(f"`scene.xml` and the Arena table below hold the first condition ({_arena_text(conds[0])}); "
                      "the robots, magnets and tether are the same in every condition.")
     return lines + [""]

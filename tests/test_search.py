@@ -378,6 +378,7 @@ def test_a_sheet_names_the_arenas_and_physics_its_rates_are_over_and_the_one_its
     assert f"episode i in condition i mod 4 of these 4: {'; '.join(order)}." in text
     assert "the `II` start, episodes of up to 2 s" in text and "floor_friction 0.7 to 1.3" in text
     assert "hold the first condition (step 40 mm, channel 120 mm)" in text
+    assert "scene.xml" not in "\n".join(task_lines(spec, design, scene=False))  # a report has no scene
     one = "\n".join(task_lines(parse_spec(GOOD), design))
     assert "in this arena (step 50 mm, channel 200 mm)." in one and "first condition" not in one
 
