@@ -11,7 +11,8 @@ controller is the scripted climber with its magnet command replaced and its spee
 the shells touching (geometry) instead of the engaged-magnet bit, which stays 0 while off.
 Prints the outcome counts over the full task's episodes of seeds 0..N-1, for the largest
 corner and the default design; given a policy, then its mean action's magnet command over
-the first 3 of those episodes on the largest corner (what a fine-tune samples around).
+the first 3 of those episodes on the largest corner (what a fine-tune samples around), and
+the policy with only its magnet command replaced by each schedule, on both designs.
 """
 
 import sys
@@ -51,6 +52,23 @@ class OffWhileWalking(ScriptedClimber):
     __call__ = act
 
 
+@dataclass
+class PolicyOffWhileWalking:
+    """A policy's actions with the magnet command of ``OffWhileWalking`` (None: the policy's own)."""
+
+    policy: object
+    on_above_rad: float | None
+
+    def start_path(self, seed: int) -> None:
+        self.policy.start_path(seed)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        a = np.array(self.policy.act(obs), dtype=np.float32)
+        if self.on_above_rad is not None:
+            a[-2:] = 1.0 if obs[CLIPPED] > 0.5 and -float(obs[PITCH]) >= self.on_above_rad else -1.0
+        return a
+
+
 def magnet_command(policy_dir: str, design: Design, seeds: range) -> None:
     from policies import checkpoint
 
@@ -85,3 +103,14 @@ if __name__ == "__main__":
             print(f"{name:16s} {how:38s} success {outs['Success']:2d}/{n}  {dict(outs)}", flush=True)
     if len(sys.argv) > 2:
         magnet_command(sys.argv[2], Design().replace(**LARGEST), range(3))
+        from policies import checkpoint
+
+        algo, _ = checkpoint.load(sys.argv[2])
+        for name, design in (("largest magnets", Design().replace(**LARGEST)), ("default", Design())):
+            env = ClimbEnv(design, env_config_for("full"))
+            for on_above in ON_ABOVE_RAD[:-1]:
+                actor = PolicyOffWhileWalking(algo.actor(deterministic=True), on_above)
+                outs = Counter(str(run_path(env, actor, s, keep_arrays=False).info["outcome"]) for s in range(n))
+                how = "its own" if on_above is None else f"off while walking, on above {on_above} rad"
+                print(f"{sys.argv[2]}, magnet command {how}, {name}: success {outs['Success']:2d}/{n}  "
+                      f"{dict(outs)}", flush=True)
