@@ -14,9 +14,10 @@ import numpy as np
 
 from mjcf_builder.drawing import draw_views
 from mjcf_builder.magnet_check import PULL_LOSSES, gap_for_pull_loss
+from mjcf_builder.physics import SHELL_FRICTION_SOURCE
 from mjcf_builder.scene import FRONT, NAMES, Scene
 from roach_design.core.design import Design
-from roach_design.core.materials import GRADES
+from roach_design.core.materials import GRADES, MAGNET_FACE_FRICTION_SOURCE
 
 
 def export_design(design: Design, out_dir: str | Path, evidence: list[str] | None = None) -> dict[str, Path]:
@@ -74,7 +75,8 @@ def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
         + " / ".join(f"{f:.0%}" for f in PULL_LOSSES) + " of the contact pull | "
         + " / ".join(f"{lost[f]*1000:.2f} mm" for f in PULL_LOSSES)
         + " (by magnetostatics, magpylib; the climbs depend on the pull: README, \"Arena and contacts\") |",
-        f"| friction, face plate on face plate | {_face_friction(model):.2f} (as simulated) |",
+        f"| friction, face plate on face plate | {_face_friction(model):.2f} "
+        f"(as simulated; {MAGNET_FACE_FRICTION_SOURCE}) |",
         f"| mass of one switchable magnet (NdFeB + AlNiCo + {mg.holder_mass_kg*1000:.1f} g holder) | "
         f"{mg.magnet_mass_kg*1000:.2f} g; the robot's 51.3 g does not include it |",
     ]
@@ -130,8 +132,8 @@ def build_sheet(design: Design, model: mujoco.MjModel) -> str:
         f"| motor stall torque at the crank (per side) | {torque:.4f} N m |",
         f"| motor no-load crank speed | {speed:.1f} rad/s ({speed/(2*math.pi):.1f} Hz stride) |",
         f"| friction of the shell's surface, against the other robot's shell and legs | "
-        f"{float(model.geom(NAMES.shell(FRONT)).friction[0]):.2f} (as simulated; the climbs depend on it: README, "
-        "\"Arena and contacts\") |",
+        f"{float(model.geom(NAMES.shell(FRONT)).friction[0]):.2f} (as simulated; {SHELL_FRICTION_SOURCE}; the climbs "
+        "depend on it: README, \"Arena and contacts\") |",
         "",
         "## Magnets (two pairs)",
         "",

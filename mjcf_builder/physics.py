@@ -38,6 +38,9 @@ ARENA_PRIORITY = 2
 SHELL_PRIORITY = 1
 LEG_FRICTION = 1.0
 SHELL_FRICTION = 0.3
+SHELL_FRICTION_SOURCE = ("an assumption (the paper's shell has no material): inside engineering polymers' "
+                         "static friction against themselves, 0.04-0.67, e.g. cast nylon 6 0.32 (Shackelford, "
+                         "CRC Materials Science and Engineering Handbook, 2001, Table 399)")
 # Every geom carries the same solver parameters, so a contact's stiffness does not depend
 # on which geoms meet. A time constant of two steps is MuJoCo's stiffest recommended;
 # dmin 0.95 / dmax 0.99 over 1 mm of penetration keeps legs from sinking into the floor.

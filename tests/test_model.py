@@ -424,8 +424,9 @@ def test_export_command_writes_scene_design_and_build_sheet(tmp_path) -> None:
                      "mm |"):
         assert expected in sheet
     # the contact values a builder must reproduce, read back from the scene (the climbs depend on the shell's)
-    assert f"against the other robot's shell and legs | {SHELL_FRICTION:.2f}" in sheet
-    assert f"face plate on face plate | {MAGNET_FACE_FRICTION:.2f}" in sheet
+    assert f"against the other robot's shell and legs | {SHELL_FRICTION:.2f} (as simulated; an assumption" in sheet
+    assert f"face plate on face plate | {MAGNET_FACE_FRICTION:.2f} (as simulated; supermagnete FAQ" in sheet
+    assert "Shackelford" in sheet  # each contact value with its source
     # the pull's tolerance in millimetres of gap, checked against magnetostatics (magpylib), not the scene's table
     row = next(line for line in sheet.splitlines() if line.startswith("| extra gap between the plates"))
     gaps_mm = [float(v) for v in re.findall(r"([0-9.]+) mm", row.split("|")[2])]

@@ -26,3 +26,4 @@ MAGNET_SHAPES = ("disc", "block")
 # Nickel-plated NdFeB face on face: supermagnete's FAQ gives the shear (sliding) force as
 # "approx. 15-25% of the specified adhesive force" (magnet on steel), i.e. mu ~ 0.2.
 MAGNET_FACE_FRICTION = 0.2
+MAGNET_FACE_FRICTION_SOURCE = "supermagnete FAQ: a sliding force of about 15-25% of the pull"
