@@ -38,7 +38,7 @@ ARENA_PRIORITY = 2
 SHELL_PRIORITY = 1
 LEG_FRICTION = 1.0
 SHELL_FRICTION = 0.3
-SHELL_FRICTION_SOURCE = ("an assumption (the paper's shell has no material): inside engineering polymers' "
+SHELL_FRICTION_SOURCE = ("an assumption, the paper's shell having no material: inside engineering polymers' "
                          "static friction against themselves, 0.04-0.67, e.g. cast nylon 6 0.32 (Shackelford, "
                          "CRC Materials Science and Engineering Handbook, 2001, Table 399)")
 # Every geom carries the same solver parameters, so a contact's stiffness does not depend

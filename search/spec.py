@@ -408,7 +408,7 @@ def task_lines(spec: StudySpec, design: Design, scene: bool = True) -> list[str]
     where = (f"in this arena ({_arena_text(conds[0])})" if len(conds) == 1 else
              f"episode i in condition i mod {len(conds)} of these {len(conds)}: "
              + "; ".join(_arena_text(d) for d in conds))
-    lines = ["## The task behind these rates", "",
+    lines = ["", "## The task behind these rates", "",
              f"The study's rates are over its task: the `{spec.scenario}` start, episodes of up to "
              f"{spec.horizon_s:g} s, {where}."]
     if spec.randomize:
@@ -417,7 +417,7 @@ def task_lines(spec: StudySpec, design: Design, scene: bool = True) -> list[str]
     if scene and len(conds) > 1:
         lines.append(f"`scene.xml` and the Arena table below hold the first condition ({_arena_text(conds[0])}); "
                      "the robots, magnets and tether are the same in every condition.")
-    return lines + [""]
+    return lines
 
 
 def load_spec(path: str | Path) -> StudySpec:
