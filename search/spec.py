@@ -392,6 +392,7 @@ def _check_spec(spec: StudySpec) -> None:
                     raise SpecError(f"space.{p.path}.{key}", v,
                                       f"within [{lo:g}, {hi:g}] for this design's other fields")
 
+
 def _arena_text(d: Design) -> str:
     a = d.arena
     obstacle = {"step": f"step {a.step_height_m * 1000:g} mm", "slope": f"slope {a.slope_angle_deg:g} deg"}.get(
