@@ -121,8 +121,8 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
         files["success_vs_params_png"] = _success_vs_params(name, spec, out / "success_vs_params.png")
     else:
         notes.append("- No plots: they are drawn from completed trials (`roach-design study run NAME`).")
-    best_lines = _result_lines(name, storage)
     st = studies.status(name, storage)
+    best_lines = _result_lines(name, st)
     shown = spec.design(st["best"]["params"]) if "best" in st else spec.design(spec.baseline_params())
     best_lines += task_lines(spec, shown, scene=False)
     if "best" in st:
@@ -150,9 +150,9 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
     return files
 
 
-def _result_lines(name: str, storage: str | None) -> list[str]:
-    """The result first: the confirmed best against the baseline on the same fresh episodes."""
-    s = studies.status(name, storage)
+def _result_lines(name: str, s: dict[str, Any]) -> list[str]:
+    """The result first: the confirmed best against the baseline on the same fresh episodes
+    (``s``: the study's ``status``)."""
     b = s.get("best")
     if not b:
         return ["No completed trial yet."]

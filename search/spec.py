@@ -22,7 +22,7 @@ from roach_design.core.limits import (
     MAX_TRIALS,
 )
 from roach_design.core.seeding import path_seed
-from roach_design.core.task import apply_obstacle
+from roach_design.core.task import apply_obstacle, condition_name
 from roach_design.sim.env import RANDOMIZABLE
 from roach_design.sim.tasks import SCENARIO_STARTS
 
@@ -393,22 +393,15 @@ def _check_spec(spec: StudySpec) -> None:
                                       f"within [{lo:g}, {hi:g}] for this design's other fields")
 
 
-def _arena_text(d: Design) -> str:
-    a = d.arena
-    obstacle = {"step": f"step {a.step_height_m * 1000:g} mm", "slope": f"slope {a.slope_angle_deg:g} deg"}.get(
-        a.obstacle, "flat floor")
-    return f"{obstacle}, " + (f"channel {a.channel_width_m * 1000:g} mm" if a.walls else "no walls")
-
-
 def task_lines(spec: StudySpec, design: Design, scene: bool = True) -> list[str]:
     """The arenas and physics a study's rates are over, and (``scene``: for a build sheet) which
     arena ``scene.xml`` holds: a builder reading the sheet's Arena table ("step 40 mm") must not
     take a rate over 4-6 cm steps and three channels for that one arena. Episode ``i`` runs in
     condition ``i mod n``."""
     conds = spec.conditions(design)
-    where = (f"in this arena ({_arena_text(conds[0])})" if len(conds) == 1 else
-             f"episode i in condition i mod {len(conds)} of these {len(conds)}: "
-             + "; ".join(_arena_text(d) for d in conds))
+    where = (f"in one arena: {condition_name(conds[0])} (obstacle in channel width)" if len(conds) == 1 else
+             f"episode i in condition i mod {len(conds)} of these {len(conds)} (obstacle in channel width): "
+             + "; ".join(map(condition_name, conds)))
     lines = ["", "## The task behind these rates", "",
              f"The study's rates are over its task: the `{spec.scenario}` start, episodes of up to "
              f"{spec.horizon_s:g} s, {where}."]
@@ -416,7 +409,7 @@ def task_lines(spec: StudySpec, design: Design, scene: bool = True) -> list[str]
         lines.append("Each episode draws its physics uniformly from: "
                      + ", ".join(f"{name} {lo:g} to {hi:g}" for name, lo, hi in spec.randomize) + ".")
     if scene and len(conds) > 1:
-        lines.append(f"`scene.xml` and the Arena table below hold the first condition ({_arena_text(conds[0])}); "
+        lines.append(f"`scene.xml` and the Arena table below hold the first condition ({condition_name(conds[0])}); "
                      "the robots, magnets and tether are the same in every condition.")
     return lines
 

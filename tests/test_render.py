@@ -106,7 +106,7 @@ episodes = 2
     assert "pareto.png" in index and "success_vs_params.png" in index
     assert "confirmed zero-shot" in index  # its [budget] fine-tunes 0 iterations, and says so
     assert index.index("Result (confirmed") < index.index("pareto.png")  # the result comes first
-    assert "over its task: the `III` start, episodes of up to 1 s, in this arena (step 50 mm" in index
+    assert "over its task: the `III` start, episodes of up to 1 s, in one arena: step:0.05 in 0.2 m" in index
 
 
 def test_the_slice_picture_puts_at_most_three_parameters_a_row(tmp_path) -> None:

@@ -130,7 +130,7 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
         assert "views.png" in named and named <= set(uploaded)
         # and it says what its number is: a screen, with the command that makes a result
         assert "screening only" in sheet and f"success {t.values[0]:.1%}" in sheet and "study confirm tiny" in sheet
-        assert "over its task: the `II` start, episodes of up to 2 s, in this arena (step 50 mm" in sheet
+        assert "over its task: the `II` start, episodes of up to 2 s, in one arena: step:0.05 in 0.2 m" in sheet
 
     assert st.trials[0].user_attrs["baseline"] and st.trials[0].params == load_spec(tiny_study).baseline_params()
     s = studies.status("tiny")
@@ -371,16 +371,15 @@ def test_a_sheet_names_the_arenas_and_physics_its_rates_are_over_and_the_one_its
                                    'channel_widths_m = [0.12, 0.30]\n[task.randomize]\nfloor_friction = [0.7, 1.3]\n'))
     design = spec.design(spec.baseline_params())
     text = "\n".join(task_lines(spec, design))
-    order = ["step 40 mm, channel 120 mm", "step 40 mm, channel 300 mm", "slope 20 deg, channel 120 mm",
-             "slope 20 deg, channel 300 mm"]
+    order = ["step:0.04 in 0.12 m", "step:0.04 in 0.3 m", "slope:20 in 0.12 m", "slope:20 in 0.3 m"]
     assert [(d.arena.obstacle, d.arena.channel_width_m) for d in spec.conditions(design)] == [
         ("step", 0.12), ("step", 0.30), ("slope", 0.12), ("slope", 0.30)]
-    assert f"episode i in condition i mod 4 of these 4: {'; '.join(order)}." in text
+    assert f"episode i in condition i mod 4 of these 4 (obstacle in channel width): {'; '.join(order)}." in text
     assert "the `II` start, episodes of up to 2 s" in text and "floor_friction 0.7 to 1.3" in text
-    assert "hold the first condition (step 40 mm, channel 120 mm)" in text
+    assert "hold the first condition (step:0.04 in 0.12 m)" in text
     assert "scene.xml" not in "\n".join(task_lines(spec, design, scene=False))  # a report has no scene
     one = "\n".join(task_lines(parse_spec(GOOD), design))
-    assert "in this arena (step 50 mm, channel 200 mm)." in one and "first condition" not in one
+    assert "in one arena: step:0.05 in 0.2 m (obstacle in channel width)." in one and "first condition" not in one
 
 
 def test_the_exported_sheet_says_whether_the_best_was_shown_better_than_the_baseline(tiny_study, tmp_path) -> None:
@@ -410,7 +409,7 @@ def test_the_exported_sheet_says_whether_the_best_was_shown_better_than_the_base
     sheet = (out / "build_sheet.md").read_text()
     assert "**not distinguishable from the baseline**" in sheet and "+10.0 points" in sheet
     assert "`baseline/`" in sheet and "it climbed 6 of its 10 episodes" in sheet  # the first fine-tune's half
-    assert "in this arena (step 50 mm, channel 200 mm)." in sheet and "| step height | 50 mm |" in sheet
+    assert "in one arena: step:0.05 in 0.2 m (obstacle" in sheet and "| step height | 50 mm |" in sheet
     evaluation = json.loads((out / "evaluation.json").read_text())
     assert evaluation["verdict"] == "not distinguishable" and evaluation["confirmed"]["trial"] != 0
     assert json.loads((out / "baseline" / "evaluation.json").read_text())["confirmed"]["trial"] == 0

@@ -35,6 +35,11 @@ LARGEST = {"magnets.diameter_m": 0.010, "magnets.thickness_m": 0.003, "magnets.g
 ON_ABOVE_RAD = (None, 0.15, 0.3, 0.5, 0.7, float("inf"))  # None: the scripted climber as it is
 
 
+def magnets_on(obs: np.ndarray, on_above_rad: float) -> float:
+    """The schedule: on only while clipped on with the nose up at least ``on_above_rad``."""
+    return 1.0 if obs[CLIPPED] > 0.5 and -float(obs[PITCH]) >= on_above_rad else -1.0
+
+
 @dataclass(frozen=True)
 class OffWhileWalking(ScriptedClimber):
     on_above_rad: float = 0.15  # magnets on only while clipped on with the nose up at least this
@@ -45,8 +50,7 @@ class OffWhileWalking(ScriptedClimber):
         if float(obs[X1] - obs[X2]) < self.touching_m:
             seen[MAGNETS[0]] = 1.0  # drive as the climber does once docked
         a = super().act(seen)
-        nose_up = -float(obs[PITCH])
-        a[-2:] = 1.0 if obs[CLIPPED] > 0.5 and nose_up >= self.on_above_rad else -1.0
+        a[-2:] = magnets_on(obs, self.on_above_rad)
         return a
 
     __call__ = act
@@ -65,15 +69,16 @@ class PolicyOffWhileWalking:
     def act(self, obs: np.ndarray) -> np.ndarray:
         a = np.array(self.policy.act(obs), dtype=np.float32)
         if self.on_above_rad is not None:
-            a[-2:] = 1.0 if obs[CLIPPED] > 0.5 and -float(obs[PITCH]) >= self.on_above_rad else -1.0
+            a[-2:] = magnets_on(obs, self.on_above_rad)
         return a
 
 
-def magnet_command(policy_dir: str, design: Design, seeds: range) -> None:
-    from policies import checkpoint
+def outcomes(env: ClimbEnv, actor: object, n: int) -> Counter:
+    return Counter(str(run_path(env, actor, s, keep_arrays=False).info["outcome"]) for s in range(n))
 
-    algo, _ = checkpoint.load(policy_dir)
-    env, actor = ClimbEnv(design, env_config_for("full")), algo.actor(deterministic=True)
+
+def magnet_command(algo: object, label: str, env: ClimbEnv, seeds: range) -> None:
+    actor = algo.actor(deterministic=True)
     for seed in seeds:
         actor.start_path(seed)
         obs, _ = env.reset(seed=seed)
@@ -85,32 +90,31 @@ def magnet_command(policy_dir: str, design: Design, seeds: range) -> None:
             obs, _, terminated, truncated, info = env.step(a)
             done = terminated or truncated
         c = np.array(commands)
-        print(f"{policy_dir} on the largest magnets, seed {seed}: {info['outcome']}, magnet command "
+        print(f"{label} on the largest magnets, seed {seed}: {info['outcome']}, magnet command "
               f"min {c.min():+.2f}, mean {c.mean():+.2f}, below 0 in {np.mean(c < 0):.0%} of "
               f"{len(c)} actions; front robot's x at the end {xs[-1]:.2f} m", flush=True)
 
 
 if __name__ == "__main__":
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 20
-    for name, design in (("largest magnets", Design().replace(**LARGEST)), ("default", Design())):
-        env = ClimbEnv(design, env_config_for("full"))
-        touching = design.robot.body_length_m + 2 * MAGNET_PROUD_M + 0.004
+    envs = {"largest magnets": ClimbEnv(Design().replace(**LARGEST), env_config_for("full")),
+            "default": ClimbEnv(Design(), env_config_for("full"))}
+    for name, env in envs.items():
+        touching = env.design.robot.body_length_m + 2 * MAGNET_PROUD_M + 0.004
         for on_above in ON_ABOVE_RAD:
             actor = (ScriptedClimber() if on_above is None
                      else OffWhileWalking(on_above_rad=on_above, touching_m=touching))
-            outs = Counter(str(run_path(env, actor, s, keep_arrays=False).info["outcome"]) for s in range(n))
+            outs = outcomes(env, actor, n)
             how = "as it is" if on_above is None else f"off while walking, on above {on_above} rad"
             print(f"{name:16s} {how:38s} success {outs['Success']:2d}/{n}  {dict(outs)}", flush=True)
     if len(sys.argv) > 2:
-        magnet_command(sys.argv[2], Design().replace(**LARGEST), range(3))
         from policies import checkpoint
 
         algo, _ = checkpoint.load(sys.argv[2])
-        for name, design in (("largest magnets", Design().replace(**LARGEST)), ("default", Design())):
-            env = ClimbEnv(design, env_config_for("full"))
+        magnet_command(algo, sys.argv[2], envs["largest magnets"], range(3))
+        for name, env in envs.items():
             for on_above in ON_ABOVE_RAD[:-1]:
-                actor = PolicyOffWhileWalking(algo.actor(deterministic=True), on_above)
-                outs = Counter(str(run_path(env, actor, s, keep_arrays=False).info["outcome"]) for s in range(n))
+                outs = outcomes(env, PolicyOffWhileWalking(algo.actor(deterministic=True), on_above), n)
                 how = "its own" if on_above is None else f"off while walking, on above {on_above} rad"
                 print(f"{sys.argv[2]}, magnet command {how}, {name}: success {outs['Success']:2d}/{n}  "
                       f"{dict(outs)}", flush=True)

@@ -30,6 +30,12 @@ def apply_obstacle(design: Design, obstacle: str | None, option: str = "--obstac
     return design.replace(**{"arena.obstacle": kind, field_name: number})
 
 
+def condition_name(design: Design) -> str:
+    """An arena condition as evaluations and build sheets name it: ``step:0.05 in 0.2 m``."""
+    a = design.arena
+    return f"{obstacle_name(design)} " + (f"in {a.channel_width_m:g} m" if a.walls else "without walls")
+
+
 def obstacle_name(design: Design) -> str:
     """The inverse of ``apply_obstacle``: ``flat``, ``step:0.05`` or ``slope:30``."""
     a = design.arena

@@ -21,7 +21,7 @@ from roach_design.core.errors import OptionError
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.machine import machine
 from roach_design.core.seeding import path_seed
-from roach_design.core.task import apply_obstacle, obstacle_name
+from roach_design.core.task import apply_obstacle, condition_name, obstacle_name
 from roach_design.evaluation import plots
 from roach_design.evaluation.stats import clustered_wilson_interval, paired_difference, wilson_interval
 from roach_design.sim.env import ABSORBING, CONTROL_DT_S, Outcome, check_start
@@ -167,8 +167,7 @@ def evaluate(actor: Actor, design: Design, scenario: str = "II", episodes: int =
         if own:
             sampler.close()
     conds = conditions or [design]
-    name = obstacle_name(design) if len(conds) == 1 else ", ".join(
-        f"{obstacle_name(d)} in {d.arena.channel_width_m:g} m" for d in conds)
+    name = obstacle_name(design) if len(conds) == 1 else ", ".join(map(condition_name, conds))
     result = EvalResult(design, scenario, name, seed, paths)
     result.summary = {"scenario": scenario, "obstacle": name, "seed": seed,
                       "horizon_s": config.horizon_actions * CONTROL_DT_S, "design_hash": design.digest(),
