@@ -61,7 +61,8 @@ class LazyGroup(click.Group):
         try:
             return super().invoke(ctx)
         except UserError as exc:
-            click.echo(f"error: {exc}", err=True)
+            for line in str(exc).splitlines():  # one line a mistake: a file's are all listed
+                click.echo(f"error: {line}", err=True)
             sys.exit(2)
 
 
