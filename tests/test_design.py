@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import subprocess
 import sys
 
@@ -49,6 +50,45 @@ def test_bad_values_are_refused_with_field_value_and_range(path, value, fragment
         Design().replace(**{path: value})
     msg = str(err.value)
     assert path in msg and fragment in msg and repr(value) in msg
+
+
+def test_a_design_with_several_mistakes_lists_every_one_in_one_run(tmp_path) -> None:
+    mistakes = {"robot.wings": 2, "magnets.grade": "N99", "tether.front_anchor_x_m": "x",
+                "magnets.diameter_m": -0.01, "arena.walls": "yes"}
+    with pytest.raises(DesignError) as err:
+        Design.from_dict(mistakes)
+    # unknown fields, then values of the wrong kind, then values out of range
+    assert [e.path for e in err.value.errors()] == ["robot.wings", "magnets.grade", "tether.front_anchor_x_m",
+                                                    "arena.walls", "magnets.diameter_m"]
+    assert err.value.path == "robot.wings" and str(err.value).count("is not allowed") == 5
+    with pytest.raises(DesignError) as two_unknown:  # the known fields are listed once, not per unknown field
+        Design.from_dict({"robot.wings": 2, "robot.tail": 1})
+    assert str(two_unknown.value).count("robot.body_length_m") == 1 and "robot.wings" in str(two_unknown.value)
+    again = pickle.loads(pickle.dumps(err.value))  # as a sampling worker hands it back
+    assert type(again) is DesignError and [e.path for e in again.errors()] == [e.path for e in err.value.errors()]
+    # a body too wide is one mistake, not also every range it tightens (channel, magnet offset)
+    with pytest.raises(DesignError) as one:
+        Design().replace(**{"robot.body_width_m": 0.5})
+    assert [e.path for e in one.value.errors()] == ["robot.body_width_m"]
+    # a bound the other fields tighten is checked once they are right: 0.05 m passes the
+    # channel's own range but not a 6 cm robot's
+    with pytest.raises(DesignError) as two:
+        Design().replace(**{"arena.channel_width_m": 0.05, "magnets.cover_m": -1.0})
+    assert [(e.path, e.allowed) for e in two.value.errors()] == [("magnets.cover_m", "between 0 and 0.005"),
+                                                                 ("arena.channel_width_m", "between 0.063 and 1")]
+    # nor is a magnet of the wrong kind checked as the default one in its place: 19 mm up is
+    # fine for a 4 mm disc, off the shell for the default 10 mm one
+    assert Design().replace(**{"magnets.diameter_m": 0.004, "magnets.height_m": 0.019}).magnets.height_m == 0.019
+    with pytest.raises(DesignError) as kind:
+        Design().replace(**{"magnets.diameter_m": "big", "magnets.height_m": 0.019})
+    assert [e.path for e in kind.value.errors()] == ["magnets.diameter_m"]
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[magnets]\ngrade = "N99"\ncover_m = -1.0\n[arena]\nwalls = "yes"\n')
+    res = subprocess.run([sys.executable, "-m", "roach_design.cli", "design", "--design", str(bad)],
+                         capture_output=True, text=True, cwd=tmp_path)
+    lines = res.stderr.splitlines()
+    assert res.returncode == 2 and len(lines) == 3 and all(line.startswith("error: '") for line in lines)
+    assert [line.split("'")[1] for line in lines] == ["magnets.grade", "arena.walls", "magnets.cover_m"]
 
 
 def test_dependent_bounds_follow_the_other_fields() -> None:

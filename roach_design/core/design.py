@@ -19,7 +19,7 @@ from typing import Any, Literal
 
 import tomli_w
 
-from roach_design.core.errors import DesignError, OptionError, UserError
+from roach_design.core.errors import DesignError, OptionError, UserError, collected, raise_all
 from roach_design.core.materials import ALNICO_DENSITY_KG_M3, GRADES, MAGNET_SHAPES, NDFEB_DENSITY_KG_M3
 
 OBSTACLE_KINDS = ("flat", "step", "slope")
@@ -150,8 +150,7 @@ class Design:
     arena: ArenaDesign = field(default_factory=ArenaDesign)
 
     def __post_init__(self) -> None:
-        for path in FIELD_PATHS:
-            _check(self, path)
+        raise_all(_range_errors(self.to_dict()))
 
     # --- flat form ---------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -161,19 +160,20 @@ class Design:
     def from_dict(cls, flat: dict[str, Any], base: Design | None = None) -> Design:
         """Build from flat ``section.field`` keys (or nested tables); unknown keys are refused."""
         flat = _flatten(flat)
-        unknown = sorted(set(flat) - set(FIELD_PATHS))
-        if unknown:
-            raise DesignError(unknown[0], flat[unknown[0]], f"unknown field; known fields: {', '.join(FIELD_PATHS)}")
-        values = base.to_dict() if base is not None else {}
-        values.update(flat)
+        known = f"unknown field; known fields: {', '.join(FIELD_PATHS)}"
+        errors: list[UserError] = [DesignError(k, flat[k], known if i == 0 else "unknown field (known: as above)")
+                                   for i, k in enumerate(sorted(set(flat) - set(FIELD_PATHS)))]
+        values = (base or Design()).to_dict() | flat
         sections = {}
         for name, section_cls in SECTIONS.items():
             kwargs = {}
             for f in dataclasses.fields(section_cls):
                 path = f"{name}.{f.name}"
-                if path in values:
-                    kwargs[f.name] = _coerce(path, f, values[path])
+                with collected(errors):
+                    kwargs[f.name] = values[path] = _coerce(path, f, values[path])
             sections[name] = section_cls(**kwargs)
+        if errors:  # with the ranges of the fields that could be read
+            raise_all(errors + _range_errors(values, {e.path for e in errors}))
         return cls(**sections)
 
     def replace(self, **flat: Any) -> Design:
@@ -269,13 +269,22 @@ def field_info(path: str) -> dataclasses.Field:
     raise KeyError(path)
 
 
+# The fields whose values other fields' ranges read (``bounds``), each after those it reads.
+BOUND_SOURCES = ("robot.body_length_m", "robot.body_width_m", "robot.body_height_m", "robot.leg_length_m",
+                 "magnets.diameter_m")
+
+
 def bounds(design: Design | dict[str, Any], path: str) -> tuple[float, float]:
     """Allowed [min, max] of a numeric field, given the other fields (a Design or flat dict).
 
     Static bounds come from the field; some are tightened by geometry so that, e.g.,
     a magnet always sits on the body and a channel is never narrower than a robot.
     """
-    v = design.to_dict() if isinstance(design, Design) else {**Design().to_dict(), **design}
+    return _bounds(design.to_dict() if isinstance(design, Design) else {**Design().to_dict(), **design}, path)
+
+
+def _bounds(v: dict[str, Any], path: str) -> tuple[float, float]:
+    """``bounds`` over every field's value (a Design's own check, which must not build one)."""
     f = field_info(path)
     lo, hi = float(f.metadata["min"]), float(f.metadata["max"])
     length, width = v["robot.body_length_m"], v["robot.body_width_m"]
@@ -307,35 +316,42 @@ def bounds(design: Design | dict[str, Any], path: str) -> tuple[float, float]:
 def clamp_to_bounds(values: dict[str, Any]) -> dict[str, Any]:
     """Move dependent fields inside the range the others allow (corners, sweeps).
 
-    Bounds depend on robot fields (static bounds) and the magnet's size (bounded by robot
-    fields), so robot fields first, then the magnet's size, then the rest settle every value.
+    Bounds read only ``BOUND_SOURCES``, each settled after those it reads, so one pass in
+    that order, then the rest, settles every value.
     """
     out = {**Design().to_dict(), **values}
-    first = [p for p in numeric_paths() if p.startswith("robot.")] + ["magnets.diameter_m", "magnets.thickness_m"]
-    order = first + [p for p in numeric_paths() if p not in first]
+    order = list(BOUND_SOURCES) + [p for p in numeric_paths() if p not in BOUND_SOURCES]
     for path in order:
         lo, hi = bounds(out, path)
         out[path] = min(max(float(out[path]), lo), hi)
     return out
 
 
-def _check(design: Design, path: str) -> None:
-    f = field_info(path)
-    value = getattr(getattr(design, path.split(".")[0]), path.split(".")[1])
+def _range_errors(values: dict[str, Any], unknown: set[str] | frozenset[str] = frozenset()) -> list[DesignError]:
+    """Every field's mistake at once. The ranges other fields tighten (``bounds``) are
+    checked once the fields they read are well-formed and inside their own fixed ranges;
+    before that, each field against its own, so one wrong body size is not five errors.
+    ``unknown``: fields refused already, whose values nothing may be checked against."""
+    errors = [e for p in FIELD_PATHS if p not in unknown and (e := _check(values, p, geometric=False))]
+    if not ({e.path for e in errors} | unknown) & set(BOUND_SOURCES):
+        errors = [e for p in FIELD_PATHS if p not in unknown and (e := _check(values, p, geometric=True))]
+    return errors
+
+
+def _check(values: dict[str, Any], path: str, geometric: bool) -> DesignError | None:
+    """A field's mistake, if any: its kind, then its range, fixed or (``geometric``) as the
+    other fields allow."""
+    f, value = field_info(path), values[path]
     if "choices" in f.metadata:
-        if value not in f.metadata["choices"]:
-            raise DesignError(path, value, f"one of {', '.join(f.metadata['choices'])}")
-        return
+        ok = value in f.metadata["choices"]
+        return None if ok else DesignError(path, value, f"one of {', '.join(f.metadata['choices'])}")
     if isinstance(value, bool) or "min" not in f.metadata:
-        if not isinstance(value, bool):
-            raise DesignError(path, value, "true or false")
-        return
+        return None if isinstance(value, bool) else DesignError(path, value, "true or false")
     if not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise DesignError(path, value, "a finite number")
-    lo, hi = bounds(design, path)
+        return DesignError(path, value, "a finite number")
+    lo, hi = _bounds(values, path) if geometric else (float(f.metadata["min"]), float(f.metadata["max"]))
     tol = 1e-9 * max(1.0, abs(lo), abs(hi))
-    if not lo - tol <= value <= hi + tol:
-        raise DesignError(path, value, f"between {lo:g} and {hi:g}")
+    return None if lo - tol <= value <= hi + tol else DesignError(path, value, f"between {lo:g} and {hi:g}")
 
 
 def numeric_paths() -> tuple[str, ...]:
