@@ -19,7 +19,7 @@ from policies.finetune import FineTuneTask, fine_tune
 from policies.networks import GaussianMLPPolicy, PolicySnapshot, RunningNorm
 from policies.trpo import TRPO, LocalSampler, TRPOConfig
 from roach_design.core.design import Design, read_toml
-from roach_design.core.errors import OptionError, SpecError, UserError
+from roach_design.core.errors import OptionError, SpecError, UserError, collected, raise_all
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
 from roach_design.evaluation.evaluate import evaluate, paired, reached
@@ -181,15 +181,15 @@ def load_panel(path: str | Path) -> list[tuple[str, Design]]:
     rows = data.get("design")
     if not isinstance(rows, list) or not rows:
         raise SpecError("--panel", str(path), "a file of [[design]] tables, each with a name")
-    out = []
-    for i, row in enumerate(rows):
+    out, errors = [], []
+    for i, row in enumerate(rows):  # every design's mistakes at once
         if not isinstance(row, dict) or not isinstance(row.get("name"), str):
-            raise SpecError(f"design[{i}].name", row, "a name for every design")
+            errors.append(SpecError(f"design[{i}].name", row, "a name for every design"))
+            continue
         fields = {k: v for k, v in row.items() if k != "name"}
-        try:
+        with collected(errors, SpecError, f"design[{i}]."):
             out.append((row["name"], Design().replace(**fields)))
-        except UserError as exc:
-            raise SpecError(f"design[{i}].{exc.path}", exc.value, exc.allowed) from None
+    raise_all(errors)
     return out
 
 

@@ -12,7 +12,7 @@ import policies
 from policies.finetune_task import FineTuneTask
 from roach_design.core import checks
 from roach_design.core.design import FIELD_PATHS, Design, bounds, field_info, parse_toml, read_text
-from roach_design.core.errors import SpecError, UserError
+from roach_design.core.errors import SpecError, UserError, collected, raise_all
 from roach_design.core.limits import (
     MAX_BATCH_ACTIONS,
     MAX_EPISODES,
@@ -312,43 +312,48 @@ _SCHEMA: dict[str, dict[str, tuple[str | None, Any]]] = {
 
 
 def parse_spec(text: str, where: str = "spec") -> StudySpec:
+    """A spec's every independent mistake is listed at once (tables, keys, searched fields,
+    the baseline); what needs several fields together (``_check_spec``) comes after."""
     data = parse_toml(text, "--spec", where, SpecError)
-    unknown = sorted(set(data) - TOP_KEYS)
-    if unknown:
-        raise SpecError(unknown[0], data[unknown[0]], f"one of the tables {', '.join(sorted(TOP_KEYS))}")
-    for table in data:
-        if not isinstance(data[table], dict):
-            raise SpecError(table, data[table], f"a table [{table}]")
-    space_raw = data.get("space", {})
+    errors: list[UserError] = [SpecError(k, data[k], f"one of the tables {', '.join(sorted(TOP_KEYS))}")
+                               for k in sorted(set(data) - TOP_KEYS)]
+    errors += [SpecError(t, data[t], f"a table [{t}]") for t in sorted(set(data) & TOP_KEYS)
+               if not isinstance(data[t], dict)]
+    tables = {t: v for t, v in data.items() if t in TOP_KEYS and isinstance(v, dict)}
     # TOML nests dotted keys: {"magnets": {"cover_m": {...}}}
     flat: dict[str, Any] = {}
-    for k, v in space_raw.items():
+    for k, v in tables.get("space", {}).items():
         if isinstance(v, dict) and not ({"low", "high", "choices", "value"} & set(v)):
             for sub, vv in v.items():
                 flat[f"{k}.{sub}"] = vv
         else:
             flat[k] = v
-    space = tuple(_param(p, raw) for p, raw in flat.items())
-    if not any(not p.fixed for p in space):
-        raise SpecError("space", sorted(flat), "at least one searched field (low/high or choices)")
+    params = []
+    for path, raw in flat.items():
+        with collected(errors):
+            params.append(_param(path, raw))
+    space = tuple(params)
+    if len(space) == len(flat) and not any(not p.fixed for p in space):
+        errors.append(SpecError("space", sorted(flat), "at least one searched field (low/high or choices)"))
     kw: dict[str, Any] = {"space": space, "source": text}
-    if "baseline" in data:
-        base = data["baseline"]
+    if "baseline" in tables:
+        base = tables["baseline"]
         flat_base = {f"{k}.{kk}": vv for k, v in base.items() if isinstance(v, dict) for kk, vv in v.items()}
         flat_base |= {k: v for k, v in base.items() if not isinstance(v, dict)}
-        try:
+        with collected(errors, SpecError, "baseline."):
             Design.from_dict(flat_base)
-        except UserError as exc:
-            raise SpecError(f"baseline.{exc.path}", exc.value, exc.allowed) from None
         kw["baseline"] = tuple(sorted(flat_base.items()))
     for table, keys in _SCHEMA.items():
-        for k, v in data.get(table, {}).items():
+        for k, v in tables.get(table, {}).items():
             if k not in keys:
-                raise SpecError(f"{table}.{k}", v, f"one of {', '.join(keys)}")
+                errors.append(SpecError(f"{table}.{k}", v, f"one of {', '.join(keys)}"))
+                continue
             attr, check = keys[k]
-            value = check(f"{table}.{k}", v)
-            if attr:
-                kw[attr] = value
+            with collected(errors):
+                value = check(f"{table}.{k}", v)
+                if attr:
+                    kw[attr] = value
+    raise_all(errors)
     spec = StudySpec(**kw)
     _check_spec(spec)
     return spec
@@ -362,7 +367,7 @@ def _check_spec(spec: StudySpec) -> None:
         try:
             apply_obstacle(Design(), ob, "task.obstacles")
         except UserError as exc:
-            raise SpecError(exc.path, exc.value, exc.allowed) from None
+            raise exc.recast(SpecError) from None
     arena = [p.path for p in spec.space if p.path in ARENA_TASK_FIELDS]
     if arena and not spec.search_arena:
         raise SpecError(f"space.{arena[0]}", "searched", "a mechanism field: the arena is the task ([task] "

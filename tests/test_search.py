@@ -19,6 +19,7 @@ from optuna.trial import create_trial
 
 from policies import checkpoint
 from policies.trpo import TRPO, TRPOConfig
+from roach_design.bench import load_panel
 from roach_design.core.design import Design
 from roach_design.core.errors import SpecError, StudyError
 from roach_design.sim.env import ACT_DIM, OBS_DIM
@@ -80,6 +81,28 @@ def test_bad_specs_name_the_key(bad, key) -> None:
         parse_spec(GOOD.replace('kind = "random"', 'kind = "grid"'))
     with pytest.raises(SpecError, match="budgt"):
         parse_spec("[budgt]\nx = 1\n" + GOOD)
+
+
+def test_a_spec_with_several_mistakes_lists_every_one() -> None:
+    bad = (GOOD.replace("eval_episodes = 3", "eval_episodes = 0\nbogus = 1").replace('"random"', '"grid"')
+           .replace("[baseline]\n", '[baseline]\n"magnets.grade" = "N99"\n')
+           .replace("[space]\n", '[space]\n"robot.wings" = { low = 1, high = 2 }\n') + "[nosuch]\nx = 1\n")
+    with pytest.raises(SpecError) as err:
+        parse_spec(bad)
+    assert sorted(e.path for e in err.value.errors()) == sorted([
+        "nosuch", "space.robot.wings", "baseline.magnets.grade", "budget.eval_episodes", "budget.bogus",
+        "sampler.kind"])
+    assert all(type(e) is SpecError for e in err.value.errors())
+
+
+def test_a_panel_with_several_bad_designs_lists_every_one(tmp_path) -> None:
+    panel = tmp_path / "panel.toml"
+    panel.write_text('[[design]]\nname = "a"\n"magnets.cover_m" = -1.0\n"robot.wings" = 1\n'
+                     '[[design]]\nname = "ok"\n[[design]]\n"arena.walls" = true\n')
+    with pytest.raises(SpecError) as err:
+        load_panel(panel)
+    assert [e.path for e in err.value.errors()] == ["design[0].robot.wings", "design[0].magnets.cover_m",
+                                                    "design[2].name"]
 
 
 @pytest.fixture
