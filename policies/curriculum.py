@@ -8,7 +8,7 @@ from pathlib import Path
 
 from roach_design.core import checks
 from roach_design.core.design import Design, read_toml
-from roach_design.core.errors import OptionError, SpecError
+from roach_design.core.errors import OptionError, SpecError, UserError, collected, raise_all
 from roach_design.core.limits import MAX_EPISODES, MAX_HORIZON_S, MAX_ITERATIONS
 from roach_design.core.task import apply_obstacle
 from roach_design.sim.env import CONTROL_DT_S, EnvConfig, RewardWeights
@@ -83,65 +83,80 @@ _STAGE_RANGES: dict[str, tuple[float, float]] = {  # numeric fields: allowed [lo
 }
 
 
-def _checked(where: str, raw: dict) -> dict:
-    """Each value of the type and range of its ``Stage`` field (TOML keeps ``"10"`` a string)."""
+def _checked(where: str, raw: dict, errors: list[UserError]) -> dict:
+    """Each value of the type and range of its ``Stage`` field (TOML keeps ``"10"`` a string);
+    a value that is not goes to ``errors``, with the rest."""
     out = {}
     for key, v in raw.items():
         default = getattr(Stage, key, None) if key != "name" else ""
         w = f"{where}.{key}"
-        if isinstance(default, bool):
-            out[key] = checks.boolean(w, v)
-        elif isinstance(default, int):
-            out[key] = checks.integer(w, v, *map(int, _STAGE_RANGES[key]))
-        elif isinstance(default, float):
-            out[key] = checks.number(w, v, *_STAGE_RANGES[key])
-        elif isinstance(default, tuple) and key == "mix_weights":  # the one list of numbers
-            if not isinstance(v, list) or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v):
-                raise SpecError(w, v, "a list of numbers, one weight for each start (train, I, II, III)")
-            out[key] = tuple(float(x) for x in v)  # their count and signs: EnvConfig's check
-        elif isinstance(default, tuple):
-            if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
-                raise SpecError(w, v, "a list of obstacle strings, e.g. [\"step:0.05\", \"slope:20\"]")
-            out[key] = tuple(v)
-        else:
-            out[key] = checks.text(w, v)
+        with collected(errors):
+            out[key] = _value(w, key, default, v)
     return out
 
 
+def _value(w: str, key: str, default: object, v: object) -> object:
+    if isinstance(default, bool):
+        return checks.boolean(w, v)
+    if isinstance(default, int):
+        return checks.integer(w, v, *map(int, _STAGE_RANGES[key]))
+    if isinstance(default, float):
+        return checks.number(w, v, *_STAGE_RANGES[key])
+    if isinstance(default, tuple) and key == "mix_weights":  # the one list of numbers
+        if not isinstance(v, list) or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v):
+            raise SpecError(w, v, "a list of numbers, one weight for each start (train, I, II, III)")
+        return tuple(float(x) for x in v)  # their count and signs: EnvConfig's check
+    if isinstance(default, tuple):
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise SpecError(w, v, "a list of obstacle strings, e.g. [\"step:0.05\", \"slope:20\"]")
+        return tuple(v)
+    return checks.text(w, v)
+
+
 def load_curriculum(path: str | Path | None = None) -> list[Stage]:
-    """The stages of a curriculum file; ``[defaults]`` fills what a stage does not set."""
+    """The stages of a curriculum file; ``[defaults]`` fills what a stage does not set. Every
+    table's and every stage's mistakes are listed at once."""
     p = Path(path) if path else DEFAULT_CURRICULUM
     data = read_toml(p, "--curriculum", SpecError)
     known = {f.name for f in dataclasses.fields(Stage)}
-    unknown_tables = sorted(set(data) - {"stage", "defaults"})
-    if unknown_tables:
-        raise SpecError(unknown_tables[0], data[unknown_tables[0]], "one of the tables [[stage]], [defaults]")
+    errors: list[UserError] = [SpecError(t, data[t], "one of the tables [[stage]], [defaults]")
+                               for t in sorted(set(data) - {"stage", "defaults"})]
     defaults = data.get("defaults", {})
-    bad = sorted(set(defaults) - (known - {"name"}))
-    if bad:
-        raise SpecError(f"defaults.{bad[0]}", defaults[bad[0]], f"one of {', '.join(sorted(known - {'name'}))}")
-    stages = []
     if not isinstance(defaults, dict) or not isinstance(data.get("stage", []), list):
-        raise SpecError("--curriculum", str(p), "a [defaults] table and [[stage]] tables")
+        raise_all(errors + [SpecError("--curriculum", str(p), "a [defaults] table and [[stage]] tables")])
+    errors += [SpecError(f"defaults.{k}", defaults[k], f"one of {', '.join(sorted(known - {'name'}))}")
+               for k in sorted(set(defaults) - (known - {"name"}))]
+    base = _checked("defaults", {k: v for k, v in defaults.items() if k in known - {"name"}}, errors)
+    stages = []
     for i, own in enumerate(data.get("stage", [])):
-        unknown = sorted(set(own) - known)
-        if unknown:
-            raise SpecError(f"stage[{i}].{unknown[0]}", own[unknown[0]], f"one of {', '.join(sorted(known))}")
+        if not isinstance(own, dict):
+            errors.append(SpecError(f"stage[{i}]", own, "a [[stage]] table"))
+            continue
+        mistakes: list[UserError] = [SpecError(f"stage[{i}].{k}", own[k], f"one of {', '.join(sorted(known))}")
+                                     for k in sorted(set(own) - known)]
         if "name" not in own:
-            raise SpecError(f"stage[{i}].name", None, "a name for every stage")
-        raw = {**_checked("defaults", defaults), **_checked(f"stage[{i}]", own)}
-        stage = Stage(**raw)
-        if stage.kind not in ("trpo", "imitate"):
-            raise SpecError(f"stage[{i}].kind", stage.kind, "trpo or imitate")
-        stage.design(Design())  # validates obstacle, heights, channel width
-        for field_name in ("imitation_obstacles", "design_obstacles"):
-            for obstacle in getattr(stage, field_name):
-                apply_obstacle(Design(), obstacle, option=f"stage[{i}].{field_name}")
-        stage.env_config()  # validates start and reward
-        stages.append(stage)
+            mistakes.append(SpecError(f"stage[{i}].name", None, "a name for every stage"))
+        raw = {**base, **_checked(f"stage[{i}]", {k: v for k, v in own.items() if k in known}, mistakes)}
+        if not mistakes:
+            with collected(mistakes):  # what needs the stage whole: its first mistake
+                stages.append(_stage(i, raw))
+        errors += mistakes
+    raise_all(errors)
     if not stages:
         raise SpecError("--curriculum", str(p), "at least one [[stage]]")
     return stages
+
+
+def _stage(i: int, raw: dict) -> Stage:
+    stage = Stage(**raw)
+    if stage.kind not in ("trpo", "imitate"):
+        raise SpecError(f"stage[{i}].kind", stage.kind, "trpo or imitate")
+    stage.design(Design())  # validates obstacle, heights, channel width
+    for field_name in ("imitation_obstacles", "design_obstacles"):
+        for obstacle in getattr(stage, field_name):
+            apply_obstacle(Design(), obstacle, option=f"stage[{i}].{field_name}")
+    stage.env_config()  # validates start and reward
+    return stage
 
 
 def final_stage(path: str | Path | None = None) -> Stage:

@@ -1,4 +1,4 @@
-"""Every broken input a user can hand a command is refused before any work: exit 2, one line.
+"""Every broken input a user can hand a command is refused before any work: exit 2, one line a mistake.
 
 The corpus below is the suite's own collection of broken files (garbage bytes, empty,
 huge numbers, wrong types, truncated archives) and bad options. Each is fed through
@@ -20,8 +20,10 @@ import torch
 from click.testing import CliRunner
 
 from policies import checkpoint
+from policies.curriculum import load_curriculum
 from policies.trpo import TRPO
 from roach_design.cli import main
+from roach_design.core.errors import SpecError
 from roach_design.sim import env as env_module
 from roach_design.sim import sampling
 from roach_design.sim.env import ACT_DIM, OBS_DIM
@@ -88,6 +90,7 @@ CURRICULA = {
     "quoted-bool": b'[[stage]]\nname = "a"\nwalls = "yes"\n',
     "string-not-list": b'[[stage]]\nname = "a"\nimitation_obstacles = "step:0.05"\n',
     "stage-not-table": b"stage = 5\n",
+    "stages-not-tables": b"stage = [1, 2]\n",
     "nan-weight": b'[[stage]]\nname = "a"\nheight_weight = nan\n',
     "mix-weights-short": b'[[stage]]\nname = "a"\nstart = "mix"\nmix_weights = [1, 2]\n',
     "mix-weights-negative": b'[[stage]]\nname = "a"\nstart = "mix"\nmix_weights = [1, 1, -1, 1]\n',
@@ -177,6 +180,16 @@ def test_every_broken_curriculum_is_refused(tmp_path, no_work) -> None:
         f.write_bytes(blob)
         _refused(["train", "base", "--curriculum", str(f), "--out", str(tmp_path / "t")])
         _refused(["train", "select", "--curriculum", str(f), "--out", str(tmp_path / "t")])
+
+
+def test_a_curriculum_with_several_mistakes_lists_every_one(tmp_path) -> None:
+    f = tmp_path / "cur.toml"
+    f.write_text('[defaults]\nhorizon_actions = "100"\n[[stage]]\nname = "a"\nmax_iterations = -1\nwings = 2\n'
+                 '[[stage]]\nreward = "r4"\n[[stage]]\nname = "c"\nkind = "x"\n[nosuch]\n')
+    with pytest.raises(SpecError) as err:
+        load_curriculum(f)
+    assert [e.path for e in err.value.errors()] == ["nosuch", "defaults.horizon_actions", "stage[0].wings",
+                                                    "stage[0].max_iterations", "stage[1].name", "stage[2].kind"]
 
 
 def test_every_broken_checkpoint_is_refused(tmp_path, base, no_work, monkeypatch) -> None:
