@@ -82,6 +82,13 @@ def test_a_design_with_several_mistakes_lists_every_one_in_one_run(tmp_path) -> 
     with pytest.raises(DesignError) as kind:
         Design().replace(**{"magnets.diameter_m": "big", "magnets.height_m": 0.019})
     assert [e.path for e in kind.value.errors()] == ["magnets.diameter_m"]
+    # a leg inside its own range but too long for this shell: the ranges that read the leg
+    # (magnet height, tether anchor heights) are not listed from it, one that does not is
+    with pytest.raises(DesignError) as leg:
+        Design().replace(**{"robot.body_height_m": 0.035, "robot.leg_length_m": 0.03,
+                            "arena.channel_width_m": 0.01})
+    assert [(e.path, e.allowed) for e in leg.value.errors()] == [("robot.leg_length_m", "between 0.015 and 0.025"),
+                                                                 ("arena.channel_width_m", "between 0.063 and 1")]
     bad = tmp_path / "bad.toml"
     bad.write_text('[magnets]\ngrade = "N99"\ncover_m = -1.0\n[arena]\nwalls = "yes"\n')
     res = subprocess.run([sys.executable, "-m", "roach_design.cli", "design", "--design", str(bad)],

@@ -9,10 +9,12 @@ columns use, so one name means one thing everywhere.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -283,34 +285,55 @@ def bounds(design: Design | dict[str, Any], path: str) -> tuple[float, float]:
     return _bounds(design.to_dict() if isinstance(design, Design) else {**Design().to_dict(), **design}, path)
 
 
-def _bounds(v: dict[str, Any], path: str) -> tuple[float, float]:
-    """``bounds`` over every field's value (a Design's own check, which must not build one)."""
+def _bounds(v: Mapping[str, Any], path: str) -> tuple[float, float]:
+    """``bounds`` over every field's value (a Design's own check, which must not build one).
+
+    Each branch reads only the fields its range depends on, so ``_reads`` can tell which."""
     f = field_info(path)
     lo, hi = float(f.metadata["min"]), float(f.metadata["max"])
-    length, width = v["robot.body_length_m"], v["robot.body_width_m"]
-    height, leg = v["robot.body_height_m"], v["robot.leg_length_m"]
-    half = v["magnets.diameter_m"] / 2
     if path == "magnets.lateral_offset_m":
-        hi = min(hi, width / 2 - half)
+        hi = min(hi, v["robot.body_width_m"] / 2 - v["magnets.diameter_m"] / 2)
     elif path == "magnets.height_m":
+        leg, half = v["robot.leg_length_m"], v["magnets.diameter_m"] / 2
         lo = max(lo, -SHELL_BELOW_HIP_FRACTION * leg + half)
-        hi = min(hi, height - leg - half)
+        hi = min(hi, v["robot.body_height_m"] - leg - half)
     elif path == "magnets.diameter_m":
         # the magnet fits on the face: within the shell's height and half its width
-        hi = min(hi, width / 2, height - leg + SHELL_BELOW_HIP_FRACTION * leg)
+        leg = v["robot.leg_length_m"]
+        hi = min(hi, v["robot.body_width_m"] / 2, v["robot.body_height_m"] - leg + SHELL_BELOW_HIP_FRACTION * leg)
     elif path == "magnets.thickness_m":
-        hi = min(hi, length / 4)
+        hi = min(hi, v["robot.body_length_m"] / 4)
     elif path in ("tether.front_anchor_x_m", "tether.back_anchor_x_m"):
+        length = v["robot.body_length_m"]
         lo, hi = max(lo, -length / 2), min(hi, length / 2)
     elif path in ("tether.front_anchor_z_m", "tether.back_anchor_z_m"):
+        leg = v["robot.leg_length_m"]
         lo = max(lo, -SHELL_BELOW_HIP_FRACTION * leg)
-        hi = min(hi, height - leg)
+        hi = min(hi, v["robot.body_height_m"] - leg)
     elif path == "robot.leg_length_m":
         # the shell keeps at least 1 cm above the hip axis for the chassis and motors
-        hi = min(hi, height - 0.01)
+        hi = min(hi, v["robot.body_height_m"] - 0.01)
     elif path == "arena.channel_width_m":
-        lo = max(lo, width * 1.05)
+        lo = max(lo, v["robot.body_width_m"] * 1.05)
     return lo, hi
+
+
+class _Recorder(dict):
+    """Any field reads as 1.0 (the values do not matter), noting which a range reads."""
+
+    def __missing__(self, key: str) -> float:
+        self[key] = 1.0
+        return 1.0
+
+
+@functools.cache
+def _reads(path: str) -> frozenset[str]:
+    """The fields whose values ``path``'s range reads (from ``_bounds`` itself, not a list)."""
+    if "min" not in field_info(path).metadata:  # a choice or a switch: no range
+        return frozenset()
+    rec = _Recorder()
+    _bounds(rec, path)
+    return frozenset(rec)
 
 
 def clamp_to_bounds(values: dict[str, Any]) -> dict[str, Any]:
@@ -331,11 +354,19 @@ def _range_errors(values: dict[str, Any], unknown: set[str] | frozenset[str] = f
     """Every field's mistake at once. The ranges other fields tighten (``bounds``) are
     checked once the fields they read are well-formed and inside their own fixed ranges;
     before that, each field against its own, so one wrong body size is not five errors.
+    A field outside the range its own sources allow (a leg too long for the body) leaves
+    the ranges that read it unchecked too: they would be computed from a wrong value.
     ``unknown``: fields refused already, whose values nothing may be checked against."""
     errors = [e for p in FIELD_PATHS if p not in unknown and (e := _check(values, p, geometric=False))]
-    if not ({e.path for e in errors} | unknown) & set(BOUND_SOURCES):
-        errors = [e for p in FIELD_PATHS if p not in unknown and (e := _check(values, p, geometric=True))]
-    return errors
+    if ({e.path for e in errors} | unknown) & set(BOUND_SOURCES):
+        return errors
+    errors, wrong = [], set[str]()
+    for p in [*BOUND_SOURCES, *(p for p in FIELD_PATHS if p not in BOUND_SOURCES)]:  # sources first
+        if p in unknown or _reads(p) & wrong or not (e := _check(values, p, geometric=True)):
+            continue
+        errors.append(e)
+        wrong.add(p)
+    return sorted(errors, key=lambda e: FIELD_PATHS.index(e.path))
 
 
 def _check(values: dict[str, Any], path: str, geometric: bool) -> DesignError | None:
