@@ -360,28 +360,34 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
 
 
 def _check_spec(spec: StudySpec) -> None:
-    """What needs several fields or a design: obstacles, arena fields, baseline, ranges."""
+    """What needs several fields or a design: obstacles, arena fields, baseline, ranges.
+
+    Every independent mistake is listed at once; the conditions and the ranges, which are
+    built from the obstacles and the fixed design, only once those are right."""
+    errors: list[UserError] = []
     if not spec.obstacles:
-        raise SpecError("task.obstacles", [], "at least one obstacle, e.g. [\"step:0.05\"]")
+        errors.append(SpecError("task.obstacles", [], "at least one obstacle, e.g. [\"step:0.05\"]"))
     for ob in spec.obstacles:
-        try:
+        with collected(errors, SpecError):
             apply_obstacle(Design(), ob, "task.obstacles")
-        except UserError as exc:
-            raise exc.recast(SpecError) from None
     arena = [p.path for p in spec.space if p.path in ARENA_TASK_FIELDS]
     if arena and not spec.search_arena:
-        raise SpecError(f"space.{arena[0]}", "searched", "a mechanism field: the arena is the task ([task] "
-                                                        "obstacles, channel_widths_m); to search the arena "
-                                                        "itself, set [task] search_arena = true")
+        errors += [SpecError(f"space.{path}", "searched", "a mechanism field: the arena is the task ([task] "
+                                                         "obstacles, channel_widths_m); to search the arena "
+                                                         "itself, set [task] search_arena = true")
+                   for path in arena]
     for path, value in spec.baseline_params().items():
         p = next(q for q in spec.space if q.path == path)
         inside = value in p.choices if p.choices is not None else p.low - 1e-12 <= value <= p.high + 1e-12
         if not inside:
-            raise SpecError(f"baseline.{path}", value, "a value inside the searched space (the baseline is "
-                                                       "enqueued as the study's first trial); set it in [baseline]")
+            errors.append(SpecError(f"baseline.{path}", value, "a value inside the searched space (the baseline "
+                                                               "is enqueued as the study's first trial); set it "
+                                                               "in [baseline]"))
     if spec.confirm_episodes % spec.confirm_finetune_seeds:
-        raise SpecError("confirm.episodes", spec.confirm_episodes,
-                        f"a multiple of confirm.finetune_seeds ({spec.confirm_finetune_seeds})")
+        errors.append(SpecError("confirm.episodes", spec.confirm_episodes,
+                                f"a multiple of confirm.finetune_seeds ({spec.confirm_finetune_seeds})"))
+    if errors:  # the fixed design and its conditions read the obstacles
+        raise_all(errors)
     base = spec.design({})  # fixed values make a valid design
     spec.conditions(base)  # and every condition builds (obstacle and channel within the design's bounds)
     # Ranges must also fit the bounds that other fields impose (a magnet on the body, a
@@ -392,10 +398,10 @@ def _check_spec(spec: StudySpec) -> None:
             if p.low is None:
                 continue
             lo, hi = bounds(base, p.path)
-            for key, v in (("low", p.low), ("high", p.high)):
-                if not lo - 1e-12 <= v <= hi + 1e-12:
-                    raise SpecError(f"space.{p.path}.{key}", v,
-                                      f"within [{lo:g}, {hi:g}] for this design's other fields")
+            errors += [SpecError(f"space.{p.path}.{key}", v, f"within [{lo:g}, {hi:g}] for this design's other "
+                                                             "fields")
+                       for key, v in (("low", p.low), ("high", p.high)) if not lo - 1e-12 <= v <= hi + 1e-12]
+    raise_all(errors)
 
 
 def task_lines(spec: StudySpec, design: Design, scene: bool = True) -> list[str]:

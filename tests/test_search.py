@@ -95,6 +95,16 @@ def test_a_spec_with_several_mistakes_lists_every_one() -> None:
     assert all(type(e) is SpecError for e in err.value.errors())
 
 
+def test_a_spec_with_several_cross_field_mistakes_lists_every_one() -> None:
+    bad = (GOOD.replace('"magnets.lateral_offset_m" = 0.01', '"magnets.lateral_offset_m" = 0.015')
+           .replace("episodes = 4", "episodes = 5")
+           .replace("[space]\n", '[space]\n"arena.channel_width_m" = { low = 0.1, high = 0.2 }\n'))
+    with pytest.raises(SpecError) as err:
+        parse_spec(bad)
+    assert sorted(e.path for e in err.value.errors()) == [
+        "baseline.magnets.lateral_offset_m", "confirm.episodes", "space.arena.channel_width_m"]
+
+
 def test_a_panel_with_several_bad_designs_lists_every_one(tmp_path) -> None:
     panel = tmp_path / "panel.toml"
     panel.write_text('[[design]]\nname = "a"\n"magnets.cover_m" = -1.0\n"robot.wings" = 1\n'
