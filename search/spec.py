@@ -410,12 +410,15 @@ def task_lines(spec: StudySpec, design: Design, scene: bool = True) -> list[str]
     take a rate over 4-6 cm steps and three channels for that one arena. Episode ``i`` runs in
     condition ``i mod n``."""
     conds = spec.conditions(design)
-    where = (f"in one arena: {condition_name(conds[0])} (obstacle in channel width)" if len(conds) == 1 else
-             f"episode i in condition i mod {len(conds)} of these {len(conds)} (obstacle in channel width): "
-             + "; ".join(map(condition_name, conds)))
+    where = (f"in one arena: {condition_name(conds[0])} (obstacle in channel width)." if len(conds) == 1 else
+             f"episode i in condition i mod {len(conds)} of these {len(conds)}:")
     lines = ["", "## The task behind these rates", "",
              f"The study's rates are over its task: the `{spec.scenario}` start, episodes of up to "
-             f"{spec.horizon_s:g} s, {where}."]
+             f"{spec.horizon_s:g} s, {where}"]
+    if len(conds) > 1:  # a table: nine conditions on one line do not read
+        lines += ["", "| i mod n | arena (obstacle in channel width) |", "| --- | --- |",
+                  *(f"| {i} | {condition_name(c)}{' (scene.xml)' if scene and i == 0 else ''} |"
+                    for i, c in enumerate(conds)), ""]
     if spec.randomize:
         lines.append("Each episode draws its physics uniformly from: "
                      + ", ".join(f"{name} {lo:g} to {hi:g}" for name, lo, hi in spec.randomize) + ".")

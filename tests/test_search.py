@@ -407,7 +407,9 @@ def test_a_sheet_names_the_arenas_and_physics_its_rates_are_over_and_the_one_its
     order = ["step:0.04 in 0.12 m", "step:0.04 in 0.3 m", "slope:20 in 0.12 m", "slope:20 in 0.3 m"]
     assert [(d.arena.obstacle, d.arena.channel_width_m) for d in spec.conditions(design)] == [
         ("step", 0.12), ("step", 0.30), ("slope", 0.12), ("slope", 0.30)]
-    assert f"episode i in condition i mod 4 of these 4 (obstacle in channel width): {'; '.join(order)}." in text
+    assert "episode i in condition i mod 4 of these 4:" in text
+    rows = [line.strip("| ").split(" | ") for line in text.splitlines() if line[:3] in ("| 0", "| 1", "| 2", "| 3")]
+    assert rows == [["0", order[0] + " (scene.xml)"], *([str(i), o] for i, o in enumerate(order) if i)]
     assert "the `II` start, episodes of up to 2 s" in text and "floor_friction 0.7 to 1.3" in text
     assert "hold the first condition (step:0.04 in 0.12 m)" in text
     assert "scene.xml" not in "\n".join(task_lines(spec, design, scene=False))  # a report has no scene
