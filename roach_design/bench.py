@@ -216,11 +216,24 @@ def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, s
                          "finetune_s": ft_s,
                          # per episode in seed order, so two runs can be paired (compare_panels)
                          "zero_shot_outcomes": _bits(reached(zero)), "fine_tuned_outcomes": _bits(reached(tuned))})
-    mean_diff = float(np.mean([r["difference"] for r in rows]))
+    mean = panel_mean(rows)
     worse = [r["design"] for r in rows if r["ci95"][1] < 0]
     return {"policy": str(policy), "episodes": episodes, "seed": seed, "finetune": task.__dict__, "designs": rows,
-            "mean_difference": mean_diff, "significantly_worse": worse,
-            "max_finetune_s": max(r["finetune_s"] for r in rows)}
+            "mean_difference": mean["difference"], "mean_ci95": mean["ci95"], "mean_mcnemar_p": mean["mcnemar_p"],
+            "significantly_worse": worse, "max_finetune_s": max(r["finetune_s"] for r in rows)}
+
+
+def panel_mean(rows: list[dict[str, Any]], a: str = "fine_tuned_outcomes",
+               b: str = "zero_shot_outcomes") -> dict[str, Any]:
+    """The panel's mean difference, ``a`` minus ``b``, with its paired interval and McNemar's p.
+
+    Every design has the same episodes, so the pooled difference is the mean of the designs'
+    differences, and its designs' episodes are distinct starts, so the pooled test is one paired
+    test. The interval is over episodes, for these fine-tunes: another fine-tune seed is another
+    draw, whose spread this interval does not hold."""
+    pooled_a = [c == "1" for r in rows for c in r[a]]
+    pooled_b = [c == "1" for r in rows for c in r[b]]
+    return paired_difference(pooled_a, pooled_b)
 
 
 def _bits(outcomes: list[bool]) -> str:
@@ -253,7 +266,7 @@ def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_na
     if list(designs[a_name]) != list(designs[b_name]):
         raise OptionError(f"{b_name}: designs", list(designs[b_name]), f"the same panel as {a_name}'s "
                           f"({list(designs[a_name])})")
-    rows, pooled_a, pooled_b = [], [], []
+    rows, pooled = [], []
     for design, ra in designs[a_name].items():
         rb = designs[b_name][design]
         if ra["zero_shot_outcomes"] != rb["zero_shot_outcomes"]:
@@ -264,14 +277,13 @@ def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_na
         d = paired_difference(fb, fa)
         rows.append({"design": design, "a_fine_tuned": sum(fa) / len(fa), "b_fine_tuned": sum(fb) / len(fb),
                      "difference": d["difference"], "ci95": d["ci95"], "mcnemar_p": d["mcnemar_p"]})
-        pooled_a += fa
-        pooled_b += fb
-    pooled = paired_difference(pooled_b, pooled_a)
+        pooled.append({"a": ra["fine_tuned_outcomes"], "b": rb["fine_tuned_outcomes"]})
+    mean = panel_mean(pooled, "b", "a")
     return {"a": {"finetune": a.get("finetune"), "mean_difference": a.get("mean_difference")},
             "b": {"finetune": b.get("finetune"), "mean_difference": b.get("mean_difference")},
             "episodes": a["episodes"], "seed": a["seed"], "designs": rows,
-            "pooled": {"difference": pooled["difference"], "ci95": pooled["ci95"], "mcnemar_p": pooled["mcnemar_p"],
-                       "episodes": pooled["episodes"]}}
+            "pooled": {"difference": mean["difference"], "ci95": mean["ci95"], "mcnemar_p": mean["mcnemar_p"],
+                       "episodes": mean["episodes"]}}
 
 
 def bench_scale(spec_path: str, trials: int = 4) -> dict[str, Any]:

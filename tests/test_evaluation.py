@@ -252,6 +252,19 @@ def test_bench_finetune_fine_tunes_each_panel_design_with_the_seed_and_kl_it_is_
     assert same["pooled"]["difference"] == 0.0 and same["pooled"]["episodes"] == 2
 
 
+def test_the_panel_mean_difference_carries_its_paired_interval() -> None:
+    """A panel mean of +x is a result only if its interval says so: pooled over the designs'
+    episodes (the same number per design, so the pooled difference is the designs' mean)."""
+    from roach_design.bench import panel_mean
+
+    rows = [{"fine_tuned_outcomes": "1111111111", "zero_shot_outcomes": "1111100000"},  # +50 points
+            {"fine_tuned_outcomes": "0000000000", "zero_shot_outcomes": "1000000000"}]  # -10 points
+    m = panel_mean(rows)
+    assert m["difference"] == pytest.approx(0.2) and m["episodes"] == 20 and (m["a_only"], m["b_only"]) == (5, 1)
+    assert m["ci95"][0] < 0.2 < m["ci95"][1] and m["mcnemar_p"] == pytest.approx(0.21875)  # 5 of 6 discordant
+    assert panel_mean(rows, "zero_shot_outcomes", "fine_tuned_outcomes")["difference"] == pytest.approx(-0.2)
+
+
 def _panel_run(kl: float, tuned: dict[str, str], zero: str = "1100110011", seed: int = 2) -> dict:
     return {"policy": "policies/base", "episodes": len(zero), "seed": seed, "mean_difference": 0.0,
             "finetune": {"seed": 1, "max_kl": kl, "iterations": 4, "batch_actions": 2000},

@@ -142,7 +142,9 @@ def bench_finetune_cmd(panel, policy_dir, episodes, seed, finetune_seed, max_kl,
                    f"{r['ci95'][0]:+.1%} to {r['ci95'][1]:+.1%}  {r['mcnemar_p']:7.3f} {r['finetune_s']:5.0f}")
     click.echo(f"{res['episodes']} episodes of seed {res['seed']} a design, fine-tune seed {res['finetune']['seed']}, "
                f"KL {res['finetune']['max_kl']:g}: "
-               f"mean difference {res['mean_difference']:+.1%} (target >= +5 points), significantly worse: "
+               f"mean difference {res['mean_difference']:+.1%} [{res['mean_ci95'][0]:+.1%}, "
+               f"{res['mean_ci95'][1]:+.1%}], McNemar p {res['mean_mcnemar_p']:.2g} (target >= +5 points), "
+               "significantly worse: "
                f"{', '.join(res['significantly_worse']) or 'none'}; slowest fine-tune {res['max_finetune_s']:.0f} s "
                f"(target <= 60 s)")
 
