@@ -213,7 +213,7 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
                   ["--seed", "-1"], ["--seed", "1" + "0" * 30], ["--episodes", "0"], ["--episodes", "1000000000000"],
                   ["--workers", "-1"], ["--start-x", "nan"], ["--scenario", "I", "--start-x", "0", "--start-y", "0"],
                   ["--scenario", "I", "--start-x", "-0.05"], ["--scenario", "I", "--start-y", "0.5"],
-                  ["--scenario", "V"], ["--obstacle", "stair:3"],
+                  ["--scenario", "V"], ["--obstacle", "stair:3"], ["--obstacle", "step:0.5"],
                   ["--out", str(a_file / "sub")], ["--out", "/proc/no-such-place/out"]):
         _refused(ev + extra)
     ft = ["train", "finetune", "--policy", str(base)]

@@ -98,11 +98,14 @@ def test_a_spec_with_several_mistakes_lists_every_one() -> None:
 def test_a_spec_with_several_cross_field_mistakes_lists_every_one() -> None:
     bad = (GOOD.replace('"magnets.lateral_offset_m" = 0.01', '"magnets.lateral_offset_m" = 0.015')
            .replace("episodes = 4", "episodes = 5")
+           .replace("horizon_s = 2.0\n", 'horizon_s = 2.0\nobstacles = ["step:0.5"]\n')
            .replace("[space]\n", '[space]\n"arena.channel_width_m" = { low = 0.1, high = 0.2 }\n'))
     with pytest.raises(SpecError) as err:
         parse_spec(bad)
     assert sorted(e.path for e in err.value.errors()) == [
-        "baseline.magnets.lateral_offset_m", "confirm.episodes", "space.arena.channel_width_m"]
+        "baseline.magnets.lateral_offset_m", "confirm.episodes", "space.arena.channel_width_m", "task.obstacles"]
+    # an obstacle is named as written, with the range its number must lie in
+    assert "'task.obstacles' = 'step:0.5' is not allowed: a step between 0.005 and 0.08 m" in str(err.value)
 
 
 def test_a_panel_with_several_bad_designs_lists_every_one(tmp_path) -> None:

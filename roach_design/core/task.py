@@ -7,7 +7,7 @@ scene), the environment, the curriculum and the study spec all read them.
 from __future__ import annotations
 
 from roach_design.core.design import Design
-from roach_design.core.errors import OptionError
+from roach_design.core.errors import DesignError, OptionError
 
 # Paper, 3.3.1: "we initialize the front robot at the origin, and the back robot at (-0.3, 0)".
 PAPER_BACK_START_XY_M = (-0.3, 0.0)
@@ -27,7 +27,11 @@ def apply_obstacle(design: Design, obstacle: str | None, option: str = "--obstac
     except ValueError:
         raise OptionError(option, obstacle, "a number after the colon") from None
     field_name = "arena.step_height_m" if kind == "step" else "arena.slope_angle_deg"
-    return design.replace(**{"arena.obstacle": kind, field_name: number})
+    try:
+        return design.replace(**{"arena.obstacle": kind, field_name: number})
+    except DesignError as exc:  # named as the user wrote it: --obstacle step:0.5, not the design field
+        unit = "m" if kind == "step" else "degrees"
+        raise OptionError(option, obstacle, f"a {kind} {exc.allowed} {unit} ({field_name})") from None
 
 
 def condition_name(design: Design) -> str:
