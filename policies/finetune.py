@@ -37,11 +37,11 @@ def finished(out_dir: str | Path, policy_dir: str | Path, design: Design, task: 
         meta = checkpoint.read_meta(out_dir)
     except UserError:
         return False
-    return (meta.get("base_weights_sha256") == _weights_digest(policy_dir) and
+    return (meta.get("base_weights_sha256") == weights_digest(policy_dir) and
             meta.get("design_hash") == design.digest() and meta.get("finetune") == _task_meta(task))
 
 
-def _weights_digest(policy_dir: str | Path) -> str:
+def weights_digest(policy_dir: str | Path) -> str:
     """The base checkpoint's weights by content: a base replaced in place is another base."""
     return hashlib.sha256((Path(policy_dir) / checkpoint.WEIGHTS).read_bytes()).hexdigest()
 
@@ -90,6 +90,6 @@ def fine_tune(policy_dir: str | Path, design: Design, task: FineTuneTask, out_di
     if out_dir:
         checkpoint.save(algo, out_dir, {"fine_tuned_from": str(policy_dir), "design": design.to_dict(),
                                         "design_hash": design.digest(), "finetune": _task_meta(task),
-                                        "base_weights_sha256": _weights_digest(policy_dir)})
+                                        "base_weights_sha256": weights_digest(policy_dir)})
         (Path(out_dir) / FINETUNE_LOG).write_text(json.dumps(log, indent=1, default=float))
     return algo, log

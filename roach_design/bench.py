@@ -15,7 +15,7 @@ import torch
 
 from policies import checkpoint
 from policies.checkpoint import load_actor
-from policies.finetune import FineTuneTask, fine_tune
+from policies.finetune import FineTuneTask, fine_tune, weights_digest
 from policies.networks import GaussianMLPPolicy, PolicySnapshot, RunningNorm
 from policies.trpo import TRPO, LocalSampler, TRPOConfig
 from roach_design.core.design import Design, read_toml
@@ -23,7 +23,7 @@ from roach_design.core.errors import OptionError, SpecError, UserError, collecte
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
 from roach_design.evaluation.evaluate import evaluate, paired, reached
-from roach_design.evaluation.stats import paired_difference, wilson_interval
+from roach_design.evaluation.stats import mean_over_draws, paired_difference, wilson_interval
 from roach_design.sim.env import ACT_DIM, FRAME_SKIP, ClimbEnv, EnvConfig
 from roach_design.sim.obs import OBS_DIM
 from roach_design.sim.sampling import Actor, Sampler, run_path
@@ -218,7 +218,8 @@ def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, s
                          "zero_shot_outcomes": _bits(reached(zero)), "fine_tuned_outcomes": _bits(reached(tuned))})
     mean = panel_mean(rows)
     worse = [r["design"] for r in rows if r["ci95"][1] < 0]
-    return {"policy": str(policy), "episodes": episodes, "seed": seed, "finetune": task.__dict__, "designs": rows,
+    return {"policy": str(policy), "policy_weights_sha256": weights_digest(policy), "episodes": episodes,
+            "seed": seed, "finetune": task.__dict__, "designs": rows,
             "mean_difference": mean["difference"], "mean_ci95": mean["ci95"], "mean_mcnemar_p": mean["mcnemar_p"],
             "significantly_worse": worse, "max_finetune_s": max(r["finetune_s"] for r in rows)}
 
@@ -284,6 +285,67 @@ def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_na
             "episodes": a["episodes"], "seed": a["seed"], "designs": rows,
             "pooled": {"difference": mean["difference"], "ci95": mean["ci95"], "mcnemar_p": mean["mcnemar_p"],
                        "episodes": mean["episodes"]}}
+
+
+DRAW_KEYS = ("policy", "episodes")  # what several draws of one fine-tune share; their seeds must differ
+
+
+def pool_draws(runs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
+    """Several ``bench finetune`` runs of one fine-tune, each a fresh draw (its own episode seed
+    and fine-tune seed): the panel mean, and each design's difference, averaged over the draws
+    with a t interval over them. One run's interval holds its episodes only; the spread between
+    draws also holds the fine-tune seed's, so this is the interval a verdict on the fine-tune
+    itself needs. Runs that share a seed are not independent draws and are refused, as are runs
+    of another fine-tune (any task field but its seed), policy, episode count or panel."""
+    if len(runs) < 2:
+        raise OptionError("runs", len(runs), "at least two 'bench finetune --json' runs, each a fresh draw")
+    first, task = runs[0], {k: v for k, v in runs[0]["finetune"].items() if k != "seed"}
+    panel = _names(first)
+    seen: dict[tuple[str, Any], str] = {}
+    weights = None
+    for name, run in zip(names, runs, strict=True):
+        for key in DRAW_KEYS:
+            if run.get(key) != first.get(key):
+                raise OptionError(f"{name}: {key}", run.get(key), f"the same as {names[0]}'s ({first.get(key)!r}): "
+                                  "draws of one fine-tune")
+        if digest := run.get("policy_weights_sha256"):  # runs from before it was written: unchecked
+            weights = weights or digest
+            if digest != weights:
+                raise OptionError(f"{name}: policy_weights_sha256", digest, f"the other draws' policy ({weights}):"
+                                  " the same path may have held another policy")
+        other = {k: v for k, v in run["finetune"].items() if k != "seed"}
+        for key in sorted(set(task) | set(other)):
+            if other.get(key) != task.get(key):
+                raise OptionError(f"{name}: finetune.{key}", other.get(key), f"the same as {names[0]}'s "
+                                  f"({task.get(key)!r}): draws of one fine-tune differ only in their seeds")
+        if _names(run) != panel:
+            raise OptionError(f"{name}: designs", _names(run), f"the same panel as {names[0]}'s ({panel})")
+        for r in run["designs"]:
+            if not isinstance(r.get("difference"), int | float):
+                raise OptionError(f"{name}: designs.{r['design']}.difference", r.get("difference"),
+                                  "the fine-tuned minus zero-shot rate 'bench finetune --json' writes")
+        for what, value in (("seed", run.get("seed")), ("finetune.seed", run["finetune"].get("seed"))):
+            if (what, value) in seen:
+                raise OptionError(f"{name}: {what}", value, f"a seed no other draw has ({seen[what, value]} has it):"
+                                  " runs that share one are not independent draws")
+            seen[what, value] = name
+    draws = [{"run": name, "seed": run.get("seed"), "finetune_seed": run["finetune"].get("seed"),
+              "mean_difference": sum(r["difference"] for r in run["designs"]) / len(panel),
+              "mean_ci95": _within_draw(run["designs"])} for name, run in zip(names, runs, strict=True)]
+    designs = [{"design": d, **mean_over_draws([run["designs"][i]["difference"] for run in runs])}
+               for i, d in enumerate(panel)]
+    return {"policy": first["policy"], "episodes": first["episodes"], "finetune": task, "draws": draws,
+            "designs": designs, "mean": mean_over_draws([d["mean_difference"] for d in draws])}
+
+
+def _names(run: dict[str, Any]) -> list[Any]:
+    return [r.get("design") if isinstance(r, dict) else r for r in run["designs"]]
+
+
+def _within_draw(rows: list[dict[str, Any]]) -> list[float] | None:
+    """A run's panel-mean interval over its episodes, from its outcomes (runs before they were kept: None)."""
+    keys = ("fine_tuned_outcomes", "zero_shot_outcomes")
+    return panel_mean(rows)["ci95"] if all(k in r for r in rows for k in keys) else None
 
 
 def bench_scale(spec_path: str, trials: int = 4) -> dict[str, Any]:

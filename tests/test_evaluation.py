@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -250,6 +251,8 @@ def test_bench_finetune_fine_tunes_each_panel_design_with_the_seed_and_kl_it_is_
             r["zero_shot"] * 1, r["fine_tuned"] * 1] and len(r["fine_tuned_outcomes"]) == 1
     same = bench_module.compare_panels(out, out)
     assert same["pooled"]["difference"] == 0.0 and same["pooled"]["episodes"] == 2
+    # the weights by content, so draws of another policy at the same path are told apart (bench draws)
+    assert out["policy_weights_sha256"] == hashlib.sha256((tmp_path / "base" / "weights.npz").read_bytes()).hexdigest()
 
 
 def test_the_panel_mean_difference_carries_its_paired_interval() -> None:
@@ -302,4 +305,57 @@ def test_bench_compare_pairs_two_panel_runs_per_episode_and_refuses_runs_on_othe
     for name, field in (("seed3", "seed"), ("other_zero", "zero_shot_outcomes"), ("old", "fine_tuned_outcomes"),
                         ("list", "'designs' list")):
         res = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files[name])])
+        assert res.exit_code == 2 and field in res.output and "Traceback" not in res.output, res.output
+
+
+def _draw(seed: int, ft_seed: int, diffs: list[float], kl: float = 0.01, **extra) -> dict:
+    task = {"seed": ft_seed, "max_kl": kl, "iterations": 4, "batch_actions": 2000}
+    return {"policy": "policies/base", "episodes": 10, "seed": seed, "finetune": task,
+            "designs": [{"design": f"d{i}", "difference": d} for i, d in enumerate(diffs)], **extra}
+
+
+def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_ones(tmp_path) -> None:
+    """One run's interval holds its episodes, not its fine-tune seed: the panel mean over fresh draws, with
+    Student's t interval over them, holds both. Draws sharing a seed are not independent and are refused, as
+    are draws of another fine-tune, panel or policy, each by name and before any number."""
+    from click.testing import CliRunner
+    from scipy.stats import t
+
+    from roach_design.bench import panel_mean
+    from roach_design.cli import main
+
+    outcomes = {"fine_tuned_outcomes": "1111100000", "zero_shot_outcomes": "1110000000"}
+    runs = {"a": _draw(1, 0, [0.0, 0.0]), "b": _draw(2, 1, [0.0, 0.04]),
+            "c": _draw(4, 3, [0.2, -0.12], designs=[{"design": "d0", "difference": 0.2, **outcomes},
+                                                     {"design": "d1", "difference": -0.12, **outcomes}]),
+            "same_seed": _draw(2, 5, [0.0, 0.0]), "same_ft_seed": _draw(5, 1, [0.0, 0.0]),
+            "kl": _draw(6, 6, [0.0, 0.0], kl=0.03), "panel": _draw(7, 7, [0.0]),
+            "policy_x": _draw(8, 8, [0.0, 0.0], policy_weights_sha256="x"),
+            "policy_y": _draw(9, 9, [0.0, 0.0], policy_weights_sha256="y"),
+            "no_difference": {**_draw(10, 10, [0.0, 0.0]), "designs": [{"design": "d0"}, {"design": "d1"}]}}
+    files = {}
+    for name, run in runs.items():
+        files[name] = tmp_path / f"{name}.json"
+        files[name].write_text(json.dumps(run))
+    res = CliRunner().invoke(main, ["bench", "draws", *(str(files[k]) for k in "abc"), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    # panel means 0, +2 and +4 points: mean +2, sd 2, t interval over 2 degrees of freedom
+    assert [d["mean_difference"] for d in out["draws"]] == pytest.approx([0.0, 0.02, 0.04])
+    half = t.ppf(0.975, 2) * 0.02 / 3**0.5
+    assert out["mean"]["mean"] == pytest.approx(0.02) and out["mean"]["sd"] == pytest.approx(0.02)
+    assert out["mean"]["ci95"] == pytest.approx([0.02 - half, 0.02 + half])
+    assert out["mean"]["p"] == pytest.approx(2 * t.sf(0.02 / (0.02 / 3**0.5), 2))
+    assert [d["design"] for d in out["designs"]] == ["d0", "d1"] and out["designs"][0]["mean"] == pytest.approx(0.2 / 3)
+    # within a draw, the interval over its episodes where the run kept its outcomes
+    assert out["draws"][0]["mean_ci95"] is None
+    assert out["draws"][2]["mean_ci95"] == panel_mean(runs["c"]["designs"])["ci95"]
+    text = CliRunner().invoke(main, ["bench", "draws", *(str(files[k]) for k in "abc")]).output
+    assert "panel mean over 3 draws +2.0%" in text and "(t, 2 df)" in text
+    for names, field in ((["a", "b", "same_seed"], "same_seed.json: seed"),
+                         (["a", "b", "same_ft_seed"], "same_ft_seed.json: finetune.seed"),
+                         (["a", "kl"], "kl.json: finetune.max_kl"), (["a", "panel"], "panel.json: designs"),
+                         (["policy_x", "a", "policy_y"], "policy_y.json: policy_weights_sha256"),
+                         (["a", "no_difference"], "designs.d0.difference"), (["a"], "'runs' = 1")):
+        res = CliRunner().invoke(main, ["bench", "draws", *(str(files[k]) for k in names)])
         assert res.exit_code == 2 and field in res.output and "Traceback" not in res.output, res.output

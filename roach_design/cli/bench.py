@@ -27,6 +27,7 @@ from roach_design.bench import (
     bench_trpo_gym,
     compare_panels,
     load_panel,
+    pool_draws,
 )
 from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS, finetune_max_kl_option
 from roach_design.core.errors import OptionError
@@ -149,14 +150,10 @@ def bench_finetune_cmd(panel, policy_dir, episodes, seed, finetune_seed, max_kl,
                f"(target <= 60 s)")
 
 
-@bench.command("compare")
-@click.argument("a_path", metavar="A.json", type=click.Path(exists=True, dir_okay=False))
-@click.argument("b_path", metavar="B.json", type=click.Path(exists=True, dir_okay=False))
-@click.option("--json", "as_json", is_flag=True)
-def bench_compare_cmd(a_path: str, b_path: str, as_json: bool) -> None:
-    """Two 'bench finetune --json' runs on the same episodes, paired: B's fine-tuned minus A's."""
+def _read_runs(paths: list[str]) -> list[dict]:
+    """Files 'bench finetune --json' wrote, each checked for the shape its readers rely on."""
     runs = []
-    for path in (a_path, b_path):
+    for path in paths:
         try:
             run = json.loads(Path(path).read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -166,7 +163,16 @@ def bench_compare_cmd(a_path: str, b_path: str, as_json: bool) -> None:
             raise OptionError(path, type(run).__name__, "the JSON object 'bench finetune --json' prints, "
                               "with its 'designs' list and 'finetune' task")
         runs.append(run)
-    res = compare_panels(*runs, a_name=a_path, b_name=b_path)
+    return runs
+
+
+@bench.command("compare")
+@click.argument("a_path", metavar="A.json", type=click.Path(exists=True, dir_okay=False))
+@click.argument("b_path", metavar="B.json", type=click.Path(exists=True, dir_okay=False))
+@click.option("--json", "as_json", is_flag=True)
+def bench_compare_cmd(a_path: str, b_path: str, as_json: bool) -> None:
+    """Two 'bench finetune --json' runs on the same episodes, paired: B's fine-tuned minus A's."""
+    res = compare_panels(*_read_runs([a_path, b_path]), a_name=a_path, b_name=b_path)
     if as_json:
         click.echo(json.dumps(res))
         return
@@ -180,6 +186,34 @@ def bench_compare_cmd(a_path: str, b_path: str, as_json: bool) -> None:
                    f"{r['ci95'][0]:+.1%} to {r['ci95'][1]:+.1%}  {r['mcnemar_p']:7.3f}")
     click.echo(f"{res['episodes']} episodes of seed {res['seed']} a design, paired per episode; pooled over "
                f"{res['pooled']['episodes']} episodes")
+
+
+@bench.command("draws")
+@click.argument("paths", metavar="RUN.json...", nargs=-1, required=True,
+                type=click.Path(exists=True, dir_okay=False))
+@click.option("--json", "as_json", is_flag=True)
+def bench_draws_cmd(paths: tuple[str, ...], as_json: bool) -> None:
+    """Several 'bench finetune --json' runs of one fine-tune, each with its own --seed and --finetune-seed:
+    the panel mean over the draws with a t interval, which holds the fine-tune seed's spread as well
+    as the episodes' (one run's interval holds its episodes only)."""
+    res = pool_draws(_read_runs(list(paths)), list(paths))
+    if as_json:
+        click.echo(json.dumps(res))
+        return
+    t = res["finetune"]
+    click.echo(f"{len(paths)} draws of the fine-tune KL {t['max_kl']:g}, {t['iterations']} x {t['batch_actions']} "
+               f"actions, from {res['policy']}, {res['episodes']} episodes a design")
+    click.echo(f"{'run':<60} {'seed':>4} {'ft seed':>7} {'panel mean':>10}  within the draw")
+    for d in res["draws"]:
+        within = f"[{d['mean_ci95'][0]:+.1%}, {d['mean_ci95'][1]:+.1%}]" if d["mean_ci95"] else "(no outcomes)"
+        click.echo(f"{d['run']:<60} {d['seed']:>4} {d['finetune_seed']:>7} {d['mean_difference']:+10.1%}  {within}")
+    click.echo(f"{'design':<22} {'mean over draws':>15}  {'t 95% CI':<19} {'sd between draws':>16}")
+    for r in res["designs"] + [{"design": "panel mean", **res["mean"]}]:
+        click.echo(f"{r['design']:<22} {r['mean']:+15.1%}  {r['ci95'][0]:+.1%} to {r['ci95'][1]:+.1%}  "
+                   f"{r['sd']:16.1%}")
+    m = res["mean"]
+    click.echo(f"panel mean over {m['draws']} draws {m['mean']:+.1%} [{m['ci95'][0]:+.1%}, {m['ci95'][1]:+.1%}] "
+               f"(t, {m['draws'] - 1} df), p {m['p']:.2g}; between-draw sd {m['sd']:.1%} (target >= +5 points)")
 
 
 @bench.command("scale")

@@ -63,6 +63,24 @@ def paired_difference(a: list[bool], b: list[bool], z: float = 1.959964) -> dict
             "a_only": n10, "b_only": n01, "episodes": n}
 
 
+def mean_over_draws(values: list[float]) -> dict[str, float | int | list[float]]:
+    """The mean of independent repetitions with Student's t 95% interval over them, and the two-sided
+    p that the mean is 0. Each repetition is a whole draw (its own seeds for everything that is
+    random), so their spread holds every source of noise the draws vary: an interval inside one
+    draw holds only what that draw resampled (a panel run's episodes, not its fine-tune seed)."""
+    from scipy.stats import t
+
+    if len(values) < 2:
+        raise ValueError("an interval over draws needs at least two draws")
+    k = len(values)
+    mean = math.fsum(values) / k
+    sd = math.sqrt(math.fsum((v - mean) ** 2 for v in values) / (k - 1))
+    se = sd / math.sqrt(k)
+    half = float(t.ppf(0.975, k - 1)) * se
+    p = float(2 * t.sf(abs(mean) / se, k - 1)) if se > 0 else float(mean == 0)
+    return {"mean": mean, "ci95": [mean - half, mean + half], "sd": sd, "p": p, "draws": k}
+
+
 def holm_adjust(pvalues: list[float]) -> list[float]:
     """Holm's step-down adjustment (Holm 1979), in the input's order: a study confirms several
     searched designs against one baseline and its result is whichever came out best, so each
