@@ -343,23 +343,27 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
         with collected(errors, SpecError, "baseline."):
             Design.from_dict(flat_base)
         kw["baseline"] = tuple(sorted(flat_base.items()))
+    written: dict[str, str] = {}  # attribute -> the key that set it (task.obstacle or task.obstacles)
     for table, keys in _SCHEMA.items():
         for k, v in tables.get(table, {}).items():
             if k not in keys:
                 errors.append(SpecError(f"{table}.{k}", v, f"one of {', '.join(keys)}"))
                 continue
             attr, check = keys[k]
+            if attr in written:  # two spellings of one setting: neither may silently win
+                errors.append(SpecError(f"{table}.{k}", v, f"{written[attr]} or {table}.{k}, not both"))
+                continue
             with collected(errors):
                 value = check(f"{table}.{k}", v)
                 if attr:
-                    kw[attr] = value
+                    kw[attr], written[attr] = value, f"{table}.{k}"
     raise_all(errors)
     spec = StudySpec(**kw)
-    _check_spec(spec)
+    _check_spec(spec, written.get("obstacles", "task.obstacles"))
     return spec
 
 
-def _check_spec(spec: StudySpec) -> None:
+def _check_spec(spec: StudySpec, obstacles_at: str = "task.obstacles") -> None:
     """What needs several fields or a design: obstacles, arena fields, baseline, ranges.
 
     Every independent mistake is listed at once; the conditions and the ranges, which are
@@ -367,9 +371,9 @@ def _check_spec(spec: StudySpec) -> None:
     errors: list[UserError] = []
     if not spec.obstacles:
         errors.append(SpecError("task.obstacles", [], "at least one obstacle, e.g. [\"step:0.05\"]"))
-    for ob in spec.obstacles:
+    for i, ob in enumerate(spec.obstacles):  # named where the spec wrote it
         with collected(errors, SpecError):
-            apply_obstacle(Design(), ob, "task.obstacles")
+            apply_obstacle(Design(), ob, obstacles_at if obstacles_at == "task.obstacle" else f"{obstacles_at}[{i}]")
     arena = [p.path for p in spec.space if p.path in ARENA_TASK_FIELDS]
     if arena and not spec.search_arena:
         errors += [SpecError(f"space.{path}", "searched", "a mechanism field: the arena is the task ([task] "

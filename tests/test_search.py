@@ -103,9 +103,17 @@ def test_a_spec_with_several_cross_field_mistakes_lists_every_one() -> None:
     with pytest.raises(SpecError) as err:
         parse_spec(bad)
     assert sorted(e.path for e in err.value.errors()) == [
-        "baseline.magnets.lateral_offset_m", "confirm.episodes", "space.arena.channel_width_m", "task.obstacles"]
-    # an obstacle is named as written, with the range its number must lie in
-    assert "'task.obstacles' = 'step:0.5' is not allowed: a step between 0.005 and 0.08 m" in str(err.value)
+        "baseline.magnets.lateral_offset_m", "confirm.episodes", "space.arena.channel_width_m", "task.obstacles[0]"]
+    # an obstacle is named where and as it was written, with the range its number must lie in
+    assert "'task.obstacles[0]' = 'step:0.5' is not allowed: a step between 0.005 and 0.08 m" in str(err.value)
+    one = GOOD.replace("horizon_s = 2.0\n", 'horizon_s = 2.0\nobstacle = "step:0.05"\n')
+    with pytest.raises(SpecError, match=r"'task.obstacle' = 'step:0.5' is not allowed"):
+        parse_spec(one.replace('"step:0.05"', '"step:0.5"'))
+    # two spellings of one setting: refused, not the later one silently taken
+    with pytest.raises(SpecError, match=r"'task.obstacles' = \['step:0.03'\] is not allowed: task.obstacle or "
+                                        r"task.obstacles, not both"):
+        parse_spec(one.replace('"step:0.05"\n', '"step:0.05"\nobstacles = ["step:0.03"]\n'))
+    assert parse_spec(one).obstacles == ("step:0.05",)
 
 
 def test_a_panel_with_several_bad_designs_lists_every_one(tmp_path) -> None:
