@@ -11,7 +11,7 @@ import optuna
 import policies
 from policies.finetune_task import FineTuneTask
 from roach_design.core import checks
-from roach_design.core.design import FIELD_PATHS, Design, bounds, field_info, parse_toml, read_text
+from roach_design.core.design import FIELD_PATHS, Design, bounds, field_info, flatten, parse_toml, read_text
 from roach_design.core.errors import SpecError, UserError, collected, raise_all
 from roach_design.core.limits import (
     MAX_BATCH_ACTIONS,
@@ -321,13 +321,9 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
                if not isinstance(data[t], dict)]
     tables = {t: v for t, v in data.items() if t in TOP_KEYS and isinstance(v, dict)}
     # TOML nests dotted keys: {"magnets": {"cover_m": {...}}}
-    flat: dict[str, Any] = {}
-    for k, v in tables.get("space", {}).items():
-        if isinstance(v, dict) and not ({"low", "high", "choices", "value"} & set(v)):
-            for sub, vv in v.items():
-                flat[f"{k}.{sub}"] = vv
-        else:
-            flat[k] = v
+    flat, twice = flatten(tables.get("space", {}), SpecError, "space.",
+                          leaf=lambda v: not isinstance(v, dict) or bool({"low", "high", "choices", "value"} & set(v)))
+    errors += twice
     params = []
     for path, raw in flat.items():
         with collected(errors):
@@ -337,9 +333,8 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
         errors.append(SpecError("space", sorted(flat), "at least one searched field (low/high or choices)"))
     kw: dict[str, Any] = {"space": space, "source": text}
     if "baseline" in tables:
-        base = tables["baseline"]
-        flat_base = {f"{k}.{kk}": vv for k, v in base.items() if isinstance(v, dict) for kk, vv in v.items()}
-        flat_base |= {k: v for k, v in base.items() if not isinstance(v, dict)}
+        flat_base, twice = flatten(tables["baseline"], SpecError, "baseline.")
+        errors += twice
         with collected(errors, SpecError, "baseline."):
             Design.from_dict(flat_base)
         kw["baseline"] = tuple(sorted(flat_base.items()))

@@ -30,6 +30,12 @@ def test_flat_dict_and_toml_round_trip(tmp_path) -> None:
     assert Design.load(path) == d
     assert Design.load(path).digest() == d.digest() != Design().digest()
 
+    # TOML keeps a field written both as a quoted dotted key and in its table: refused, neither wins silently
+    path.write_text('"magnets.cover_m" = 0.001\n[magnets]\ncover_m = 0.002\n')
+    with pytest.raises(DesignError, match=r"'magnets.cover_m' = 0.002 is not allowed: one value: it is written "
+                                          r"twice, as \"magnets.cover_m\" and in \[magnets\]"):
+        Design.load(path)
+
 
 @pytest.mark.parametrize(
     "path, value, fragment",

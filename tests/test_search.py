@@ -114,6 +114,13 @@ def test_a_spec_with_several_cross_field_mistakes_lists_every_one() -> None:
                                         r"task.obstacles, not both"):
         parse_spec(one.replace('"step:0.05"\n', '"step:0.05"\nobstacles = ["step:0.03"]\n'))
     assert parse_spec(one).obstacles == ("step:0.05",)
+    # a searched field or a baseline value written twice, as a quoted key and in its table
+    twice = (GOOD + '[space.magnets]\ncover_m = { low = 0.0, high = 0.003 }\n'
+             '[baseline.magnets]\nlateral_offset_m = 0.02\n')
+    with pytest.raises(SpecError) as err:
+        parse_spec(twice)
+    assert [e.path for e in err.value.errors()] == ["space.magnets.cover_m", "baseline.magnets.lateral_offset_m"]
+    assert 'written twice, as "magnets.cover_m" and in [space.magnets]' in str(err.value)
 
 
 def test_a_panel_with_several_bad_designs_lists_every_one(tmp_path) -> None:

@@ -161,10 +161,10 @@ class Design:
     @classmethod
     def from_dict(cls, flat: dict[str, Any], base: Design | None = None) -> Design:
         """Build from flat ``section.field`` keys (or nested tables); unknown keys are refused."""
-        flat = _flatten(flat)
+        flat, errors = flatten(flat)
         known = f"unknown field; known fields: {', '.join(FIELD_PATHS)}"
-        errors: list[UserError] = [DesignError(k, flat[k], known if i == 0 else "unknown field (known: as above)")
-                                   for i, k in enumerate(sorted(set(flat) - set(FIELD_PATHS)))]
+        errors += [DesignError(k, flat[k], known if i == 0 else "unknown field (known: as above)")
+                   for i, k in enumerate(sorted(set(flat) - set(FIELD_PATHS)))]
         values = (base or Design()).to_dict() | flat
         sections = {}
         for name, section_cls in SECTIONS.items():
@@ -230,15 +230,21 @@ def read_toml(path: str | Path, option: str, error: type[UserError] = OptionErro
     return parse_toml(read_text(path, option, error), option, str(path), error)
 
 
-def _flatten(data: dict[str, Any]) -> dict[str, Any]:
+def flatten(data: Mapping[str, Any], kind: type[UserError] = DesignError, prefix: str = "",
+            leaf: Any = lambda v: not isinstance(v, dict)) -> tuple[dict[str, Any], list[UserError]]:
+    """Flat ``section.field`` keys from TOML's tables (``[magnets] cover_m``) or quoted dotted keys
+    (``"magnets.cover_m"``), and the fields written both ways: TOML keeps both, and one would
+    silently win. ``leaf``: which values are a field's own (a spec's ``{low, high}`` is one)."""
     flat: dict[str, Any] = {}
+    errors: list[UserError] = []
     for key, value in data.items():
-        if isinstance(value, dict):
-            for sub, v in value.items():
-                flat[f"{key}.{sub}"] = v
-        else:
-            flat[key] = value
-    return flat
+        for path, v in [(key, value)] if leaf(value) else [(f"{key}.{sub}", v) for sub, v in value.items()]:
+            if path in flat:
+                errors.append(kind(prefix + path, v, f"one value: it is written twice, as \"{path}\" and in "
+                                                     f"[{prefix}{path.split('.')[0]}]"))
+            else:
+                flat[path] = v
+    return flat, errors
 
 
 def _coerce(path: str, f: dataclasses.Field, value: Any) -> Any:
