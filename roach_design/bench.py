@@ -320,11 +320,14 @@ def pool_draws(runs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
                                   f"({task.get(key)!r}): draws of one fine-tune differ only in their seeds")
         if _names(run) != panel:
             raise OptionError(f"{name}: designs", _names(run), f"the same panel as {names[0]}'s ({panel})")
-        for r in run["designs"]:
-            if not isinstance(r.get("difference"), int | float):
-                raise OptionError(f"{name}: designs.{r['design']}.difference", r.get("difference"),
+        for i, r in enumerate(run["designs"]):
+            value = r.get("difference") if isinstance(r, dict) else r
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise OptionError(f"{name}: designs.{panel[i]}.difference", value,
                                   "the fine-tuned minus zero-shot rate 'bench finetune --json' writes")
         for what, value in (("seed", run.get("seed")), ("finetune.seed", run["finetune"].get("seed"))):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise OptionError(f"{name}: {what}", value, "the seed 'bench finetune --json' writes")
             if (what, value) in seen:
                 raise OptionError(f"{name}: {what}", value, f"a seed no other draw has ({seen[what, value]} has it):"
                                   " runs that share one are not independent draws")

@@ -332,7 +332,8 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
             "kl": _draw(6, 6, [0.0, 0.0], kl=0.03), "panel": _draw(7, 7, [0.0]),
             "policy_x": _draw(8, 8, [0.0, 0.0], policy_weights_sha256="x"),
             "policy_y": _draw(9, 9, [0.0, 0.0], policy_weights_sha256="y"),
-            "no_difference": {**_draw(10, 10, [0.0, 0.0]), "designs": [{"design": "d0"}, {"design": "d1"}]}}
+            "no_difference": {**_draw(10, 10, [0.0, 0.0]), "designs": [{"design": "d0"}, {"design": "d1"}]},
+            "no_seed": {k: v for k, v in _draw(11, 11, [0.0, 0.0]).items() if k != "seed"}}
     files = {}
     for name, run in runs.items():
         files[name] = tmp_path / f"{name}.json"
@@ -356,6 +357,7 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
                          (["a", "b", "same_ft_seed"], "same_ft_seed.json: finetune.seed"),
                          (["a", "kl"], "kl.json: finetune.max_kl"), (["a", "panel"], "panel.json: designs"),
                          (["policy_x", "a", "policy_y"], "policy_y.json: policy_weights_sha256"),
-                         (["a", "no_difference"], "designs.d0.difference"), (["a"], "'runs' = 1")):
+                         (["a", "no_difference"], "designs.d0.difference"), (["a", "no_seed"], "no_seed.json: seed"),
+                         (["a"], "'runs' = 1")):
         res = CliRunner().invoke(main, ["bench", "draws", *(str(files[k]) for k in names)])
         assert res.exit_code == 2 and field in res.output and "Traceback" not in res.output, res.output

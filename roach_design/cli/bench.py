@@ -200,9 +200,9 @@ def bench_draws_cmd(paths: tuple[str, ...], as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(res))
         return
-    t = res["finetune"]
-    click.echo(f"{len(paths)} draws of the fine-tune KL {t['max_kl']:g}, {t['iterations']} x {t['batch_actions']} "
-               f"actions, from {res['policy']}, {res['episodes']} episodes a design")
+    task = ", ".join(f"{k} {v}" for k, v in res["finetune"].items() if k in ("max_kl", "iterations", "batch_actions"))
+    click.echo(f"{len(paths)} draws of one fine-tune ({task}) from {res['policy']}, "
+               f"{res['episodes']} episodes a design")
     click.echo(f"{'run':<60} {'seed':>4} {'ft seed':>7} {'panel mean':>10}  within the draw")
     for d in res["draws"]:
         within = f"[{d['mean_ci95'][0]:+.1%}, {d['mean_ci95'][1]:+.1%}]" if d["mean_ci95"] else "(no outcomes)"
