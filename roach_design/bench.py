@@ -321,7 +321,7 @@ def pool_draws(runs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
         if _names(run) != panel:
             raise OptionError(f"{name}: designs", _names(run), f"the same panel as {names[0]}'s ({panel})")
         for i, r in enumerate(run["designs"]):
-            value = r.get("difference") if isinstance(r, dict) else r
+            value = r.get("difference") if isinstance(r, dict) else None  # a row must be a table
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise OptionError(f"{name}: designs.{panel[i]}.difference", value,
                                   "the fine-tuned minus zero-shot rate 'bench finetune --json' writes")
