@@ -23,7 +23,7 @@ from roach_design.evaluation.evaluate import evaluate
 from roach_design.evaluation.stats import holm_adjust, paired_difference, verdict, wilson_interval
 from roach_design.sim.sampling import Sampler
 from search.spec import StudySpec
-from search.store import _atomic_write
+from search.store import MACHINE_FIELDS, _atomic_write, machine_columns
 
 CONFIRM_ATTR = "confirmations"  # study user attribute: design hash -> confirmation
 VERDICT_TEXT = {"better": "better than the baseline", "worse": "worse than the baseline",
@@ -34,7 +34,8 @@ NOT_SHOWN_WHY = ("the paired interval includes 0, or McNemar's p, Holm-adjusted 
                  "is 0.05 or more")
 CONFIRM_SCHEMA = pa.schema([("trial", pa.int64()), ("design_hash", pa.string()), ("baseline", pa.bool_()),
                             ("finetune_seed", pa.int64()), ("episode", pa.int32()), ("seed", pa.uint64()),
-                            ("success", pa.bool_()), ("outcome", pa.string())])
+                            ("success", pa.bool_()), ("outcome", pa.string())]
+                           + MACHINE_FIELDS)
 
 
 def eval_seed(spec: StudySpec, j: int) -> int:
@@ -117,7 +118,10 @@ def run_confirmation(study: optuna.Study, spec: StudySpec, run_dir: Path, sampli
             continue
         res = confirm_design(spec, dict(t.params), run_dir / "confirm" / h, sampling_workers,
                              (lambda s, n=t.number: on_stage(n, s)) if on_stage else None)
-        rows = [{"trial": t.number, "design_hash": h, "baseline": bool(t.user_attrs.get("baseline")), **r}
+        from policies.checkpoint import trained_on  # lazy: torch only where a design is fine-tuned
+
+        where = machine_columns(trained_on())
+        rows = [{"trial": t.number, "design_hash": h, "baseline": bool(t.user_attrs.get("baseline")), **r, **where}
                 for r in res.pop("rows")]
         _atomic_write(pa.Table.from_pylist(rows, schema=CONFIRM_SCHEMA),
                       run_dir / "results" / "confirmations" / f"part-{h}.parquet")

@@ -19,7 +19,7 @@ from roach_design.evaluation.evaluate import episodes_table, evaluate
 from roach_design.sim.sampling import Sampler
 from roach_design.sim.tasks import env_config_for
 from search.spec import StudySpec, secondary_value, task_lines
-from search.store import ResultStore
+from search.store import ResultStore, machine_columns
 
 UNSTABLE_LIMIT = 0.5  # a design whose episodes blow up more often than this has failed
 
@@ -136,11 +136,12 @@ class Objective:
 
     def _run(self, trial: optuna.Trial) -> float | tuple[float, float]:
         # lazy: torch only where a trial trains, so `study status` and the dashboard start without it
-        from policies.checkpoint import load_actor
+        from policies.checkpoint import load_actor, trained_on
         from policies.finetune import fine_tune  # lazy: as above
 
         spec, t0 = self.spec, time.perf_counter()
-        row: dict[str, Any] = {"trial": trial.number, "worker": self.worker_id, "pruned": False}
+        row: dict[str, Any] = {"trial": trial.number, "worker": self.worker_id, "pruned": False,
+                               **machine_columns(trained_on())}
         trial.set_user_attr("worker", self.worker_id)
         folder = self._mkdir(trial_dir(self.run_dir, trial.number))
         timings = {"build_s": 0.0, "finetune_s": 0.0, "eval_s": 0.0}

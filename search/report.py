@@ -22,7 +22,7 @@ from search import study as studies  # noqa: E402
 from search.confirm import NOT_SHOWN_WHY, VERDICT_TEXT, budget_sentence, p_text  # noqa: E402
 from search.objective import trial_dir  # noqa: E402
 from search.spec import secondary_value, task_lines  # noqa: E402
-from search.store import ResultStore  # noqa: E402
+from search.store import MACHINE_COLUMNS, ResultStore  # noqa: E402
 
 
 def _save_mpl(ax_or_fig: Any, path: Path) -> Path:
@@ -144,10 +144,31 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
             md.append("")
     if "best_climb.mp4" in files:
         md += ["[the best design climbing](best_climb.mp4)", ""]
-    md += notes
+    md += notes + machine_lines(ResultStore(studies.run_dir(name) / "results").read_trials().to_pandas())
     (out / "index.md").write_text("\n".join(md) + "\n")
     files["index"] = out / "index.md"
     return files
+
+
+def machine_lines(trials: pd.DataFrame) -> list[str]:
+    """Which machines the trials ran on, from their Parquet rows: a reader who re-runs the study
+    on another machine class gets other trials from the first rounding that differs (README
+    "Reproducing a number"), and can see here whether the machine differs."""
+    if trials.empty:
+        return []
+    known = trials.dropna(subset=["machine_cpu"])
+    lines = ["- Machines the trials ran on (the trials' Parquet rows, `machine_*` columns):"]
+    for key, group in known.groupby(list(MACHINE_COLUMNS), dropna=False, sort=False):
+        m = dict(zip(MACHINE_COLUMNS, key, strict=True))
+        lines.append(f"  - {len(group)} trial{'s' * (len(group) != 1)} on {m['machine_cpu']}: numpy "
+                     f"{m['machine_numpy']} (SIMD {m['machine_numpy_simd']}, OpenBLAS {m['machine_openblas_core']}), "
+                     f"MuJoCo {m['machine_mujoco']}, torch {m['machine_torch']} ({m['machine_torch_cpu_capability']}, "
+                     f"{m['machine_torch_threads']} threads)")
+    if len(known) < len(trials):
+        n = len(trials) - len(known)
+        lines.append(f"  - {n} trial{'s' * (n != 1)} without a machine record "
+                     f"({'rows' if n != 1 else 'a row'} written before it)")
+    return lines
 
 
 def _result_lines(name: str, s: dict[str, Any]) -> list[str]:

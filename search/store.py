@@ -19,6 +19,20 @@ import pyarrow.parquet as pq
 from roach_design.core.design import FIELD_PATHS, field_info
 from roach_design.evaluation.evaluate import EPISODE_SCHEMA, STATES
 
+# The machine a row was measured on (``policies.checkpoint.trained_on``): the same seed gives
+# the same trials on one machine class, not on every one (README "Reproducing a number"), and
+# a distributed study's workers may run on several.
+MACHINE_COLUMNS = ("machine_cpu", "machine_numpy_simd", "machine_openblas_core", "machine_numpy", "machine_mujoco",
+                   "machine_torch", "machine_torch_threads", "machine_torch_cpu_capability")
+MACHINE_FIELDS = [(c, pa.int64() if c == "machine_torch_threads" else pa.string()) for c in MACHINE_COLUMNS]
+
+
+def machine_columns(record: dict[str, Any]) -> dict[str, Any]:
+    """A machine record as row values: lists joined by commas, the keys prefixed once."""
+    values = {col: record.get(col.removeprefix("machine_")) for col in MACHINE_COLUMNS}
+    return {col: ",".join(v) if isinstance(v, list) else v if v is None or isinstance(v, int) else str(v)
+            for col, v in values.items()}
+
 
 def _param_type(path: str) -> pa.DataType:
     f = field_info(path)
@@ -37,6 +51,7 @@ TRIAL_SCHEMA = pa.schema(
     + [("build_s", pa.float64()), ("finetune_s", pa.float64()), ("eval_s", pa.float64()), ("total_s", pa.float64()),
        ("worker", pa.string())]
     + [(p, _param_type(p)) for p in FIELD_PATHS]
+    + MACHINE_FIELDS
 )
 EPISODE_ROWS_SCHEMA = pa.schema([("trial", pa.int64()), *EPISODE_SCHEMA])
 

@@ -107,6 +107,8 @@ episodes = 2
     assert "confirmed zero-shot" in index  # its [budget] fine-tunes 0 iterations, and says so
     assert index.index("Result (confirmed") < index.index("pareto.png")  # the result comes first
     assert "over its task: the `III` start, episodes of up to 1 s, in one arena: step:0.05 in 0.2 m" in index
+    machines = "- Machines the trials ran on (the trials' Parquet rows, `machine_*` columns):\n"
+    assert f"{machines}  - {len(st.trials)} trials on" in index  # which machine class made these numbers
 
 
 def test_the_slice_picture_puts_at_most_three_parameters_a_row(tmp_path) -> None:

@@ -18,14 +18,16 @@ from optuna.distributions import FloatDistribution
 from optuna.trial import create_trial
 
 from policies import checkpoint
+from policies.checkpoint import trained_on
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.bench import load_panel
 from roach_design.core.design import Design
 from roach_design.core.errors import SpecError, StudyError
 from roach_design.sim.env import ACT_DIM, OBS_DIM
 from search import study as studies
-from search.report import importance_target
+from search.report import importance_target, machine_lines
 from search.spec import load_spec, parse_spec, task_lines
+from search.store import MACHINE_COLUMNS, ResultStore, machine_columns
 
 GOOD = """
 [task]
@@ -166,6 +168,10 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
     done = trials[trials["state"] == "COMPLETE"]
     assert done["success_rate"].between(0, 1).all() and (done["ci_low"] <= done["ci_high"]).all()
     assert done["robot.k_rel"].eq(9.74).all()
+    # every row, a refused design's too, names the machine it was measured on
+    here = machine_columns(trained_on())
+    assert here["machine_cpu"] and here["machine_torch_threads"] == torch.get_num_threads()
+    assert all((trials[c] == v).all() for c, v in here.items() if v is not None)
     episodes = pd.read_parquet(root / "episodes")
     assert len(episodes) == 3 * len(complete) and set(episodes["trial"]) == {t.number for t in complete}
     # common random numbers: every trial met the same starts
@@ -201,6 +207,7 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
     assert not screening_seeds & set(rows["seed"])  # fresh seeds
     per_design = rows.groupby("design_hash")["seed"].apply(tuple)
     assert per_design.nunique() == 1 and rows["finetune_seed"].nunique() == 2  # paired, two fine-tune seeds
+    assert all((rows[c] == v).all() for c, v in here.items() if v is not None)
     again = studies.confirm("tiny", sampling_workers=0)  # confirmed designs are not run twice
     assert again["best"] == res["best"]
     out = studies.export_best("tiny", tmp_path / "best")[0]
@@ -490,3 +497,22 @@ def test_a_pareto_studys_importance_plot_ranks_what_makes_a_design_succeed() -> 
     ranked = optuna.importance.get_param_importances(study, target=importance_target(["maximize", "minimize"]))
     assert list(ranked)[0] == "x", ranked
     assert importance_target(["maximize"]) is None  # a single objective: the study's own direction
+
+
+def test_a_study_report_names_the_machines_its_trials_ran_on(tmp_path) -> None:
+    """A study re-run on another machine class differs from the first rounding that differs:
+    the report groups the trials by the machine their rows name, older rows counted apart."""
+    here = machine_columns(trained_on())
+    other = {**here, "machine_numpy_simd": here["machine_numpy_simd"] + ",AVX512F", "machine_openblas_core": "SkylakeX"}
+    store = ResultStore(tmp_path)
+    for i, where in enumerate([here, other, here, {c: None for c in MACHINE_COLUMNS}]):
+        store.write_trial({"trial": i, "state": "COMPLETE", **where})
+    trials = store.read_trials().to_pandas()
+    assert list(trials["machine_openblas_core"][:3]) == [here["machine_openblas_core"], "SkylakeX",
+                                                         here["machine_openblas_core"]]
+    assert trials["machine_cpu"].isna().tolist() == [False, False, False, True]
+    lines = machine_lines(trials)
+    assert lines[1].startswith(f"  - 2 trials on {here['machine_cpu']}: numpy {here['machine_numpy']} (SIMD "
+                               f"{here['machine_numpy_simd']}, OpenBLAS {here['machine_openblas_core']})")
+    assert lines[2].startswith("  - 1 trial on") and "AVX512F, OpenBLAS SkylakeX" in lines[2]
+    assert lines[3] == "  - 1 trial without a machine record (a row written before it)" and len(lines) == 4
