@@ -120,13 +120,14 @@ def run_confirmation(study: optuna.Study, spec: StudySpec, run_dir: Path, sampli
                              (lambda s, n=t.number: on_stage(n, s)) if on_stage else None)
         from policies.checkpoint import trained_on  # lazy: torch only where a design is fine-tuned
 
-        where = machine_columns(trained_on())
+        machine = trained_on()
+        where = machine_columns(machine)
         rows = [{"trial": t.number, "design_hash": h, "baseline": bool(t.user_attrs.get("baseline")), **r, **where}
                 for r in res.pop("rows")]
         _atomic_write(pa.Table.from_pylist(rows, schema=CONFIRM_SCHEMA),
                       run_dir / "results" / "confirmations" / f"part-{h}.parquet")
         done[h] = {"trial": t.number, "baseline": bool(t.user_attrs.get("baseline")),
-                   "screening_success_rate": t.values[0], **res}
+                   "screening_success_rate": t.values[0], **res, "machine": machine}
         study.set_user_attr(CONFIRM_ATTR, done)  # after every design: an interrupted confirmation resumes
     return summary(study)
 
@@ -223,5 +224,10 @@ def evidence_lines(s: dict[str, Any], records: dict[str, Any], study_name: str, 
                      "episodes, the first of the confirmed ones.")
     elif budget:
         lines.append(budget)
+    if "machine" in this:  # the same seeds give the same episodes on this machine class, not on every one
+        m = this["machine"]
+        lines.append(f"Measured on {m['cpu']} (numpy SIMD {', '.join(m['numpy_simd'])}, OpenBLAS "
+                     f"{m['openblas_core']}; torch {m['torch']}, {m['torch_threads']} threads): on another CPU the "
+                     "rates agree within their intervals, not to the episode.")
     lines.append(f"`roach-design study status {study_name}` prints these numbers from the study's storage.")
     return lines

@@ -215,7 +215,10 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
         assert (out / f).exists()
     best = s["best"]
     assert Design.load(out / "design.toml").magnets.cover_m == pytest.approx(best["params"]["magnets.cover_m"])
-    assert json.loads((out / "evaluation.json").read_text())["confirmed"]["trial"] == best["trial"]
+    exported = json.loads((out / "evaluation.json").read_text())
+    assert exported["confirmed"]["trial"] == best["trial"]
+    assert exported["confirmed"]["machine"] == json.loads(json.dumps(trained_on()))  # where the number was made
+    assert f"Measured on {trained_on()['cpu']} (numpy SIMD" in (out / "build_sheet.md").read_text()
 
 
 def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path, monkeypatch) -> None:
