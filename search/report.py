@@ -160,8 +160,9 @@ def machine_lines(trials: pd.DataFrame) -> list[str]:
     lines = ["- Machines the trials ran on (the trials' Parquet rows, `machine_*` columns):"]
     for key, group in known.groupby(list(MACHINE_COLUMNS), dropna=False, sort=False):
         m = dict(zip(MACHINE_COLUMNS, key, strict=True))
+        simd = str(m["machine_numpy_simd"]).replace(",", ", ")
         lines.append(f"  - {len(group)} trial{'s' * (len(group) != 1)} on {m['machine_cpu']}: numpy "
-                     f"{m['machine_numpy']} (SIMD {m['machine_numpy_simd']}, OpenBLAS {m['machine_openblas_core']}), "
+                     f"{m['machine_numpy']} (SIMD {simd}, OpenBLAS {m['machine_openblas_core']}), "
                      f"MuJoCo {m['machine_mujoco']}, torch {m['machine_torch']} ({m['machine_torch_cpu_capability']}, "
                      f"{m['machine_torch_threads']} threads)")
     if len(known) < len(trials):

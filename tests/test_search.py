@@ -515,7 +515,8 @@ def test_a_study_report_names_the_machines_its_trials_ran_on(tmp_path) -> None:
                                                          here["machine_openblas_core"]]
     assert trials["machine_cpu"].isna().tolist() == [False, False, False, True]
     lines = machine_lines(trials)
+    simd = here["machine_numpy_simd"].replace(",", ", ")
     assert lines[1].startswith(f"  - 2 trials on {here['machine_cpu']}: numpy {here['machine_numpy']} (SIMD "
-                               f"{here['machine_numpy_simd']}, OpenBLAS {here['machine_openblas_core']})")
-    assert lines[2].startswith("  - 1 trial on") and "AVX512F, OpenBLAS SkylakeX" in lines[2]
+                               f"{simd}, OpenBLAS {here['machine_openblas_core']})")
+    assert lines[2].startswith("  - 1 trial on") and ", AVX512F, OpenBLAS SkylakeX" in lines[2]
     assert lines[3] == "  - 1 trial without a machine record (a row written before it)" and len(lines) == 4
