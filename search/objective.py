@@ -140,9 +140,10 @@ class Objective:
         from policies.finetune import fine_tune  # lazy: as above
 
         spec, t0 = self.spec, time.perf_counter()
-        row: dict[str, Any] = {"trial": trial.number, "worker": self.worker_id, "pruned": False,
-                               **machine_columns(trained_on())}
+        where = machine_columns(trained_on())
+        row: dict[str, Any] = {"trial": trial.number, "worker": self.worker_id, "pruned": False, **where}
         trial.set_user_attr("worker", self.worker_id)
+        trial.set_user_attr("machine", where)  # the dashboard's reviewer sees it beside the worker
         folder = self._mkdir(trial_dir(self.run_dir, trial.number))
         timings = {"build_s": 0.0, "finetune_s": 0.0, "eval_s": 0.0}
         values = {p.path: p.suggest(trial) for p in spec.space if not p.fixed}

@@ -172,6 +172,7 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
     here = machine_columns(trained_on())
     assert here["machine_cpu"] and here["machine_torch_threads"] == torch.get_num_threads()
     assert all((trials[c] == v).all() for c, v in here.items() if v is not None)
+    assert all(t.user_attrs["machine"] == here for t in st.trials)  # and the dashboard shows it
     episodes = pd.read_parquet(root / "episodes")
     assert len(episodes) == 3 * len(complete) and set(episodes["trial"]) == {t.number for t in complete}
     # common random numbers: every trial met the same starts
