@@ -23,7 +23,7 @@ from roach_design.evaluation.evaluate import evaluate
 from roach_design.evaluation.stats import holm_adjust, paired_difference, verdict, wilson_interval
 from roach_design.sim.sampling import Sampler
 from search.spec import StudySpec
-from search.store import MACHINE_FIELDS, _atomic_write, machine_columns
+from search.store import MACHINE_FIELDS, _atomic_write, machine_columns, machine_text
 
 CONFIRM_ATTR = "confirmations"  # study user attribute: design hash -> confirmation
 VERDICT_TEXT = {"better": "better than the baseline", "worse": "worse than the baseline",
@@ -225,9 +225,7 @@ def evidence_lines(s: dict[str, Any], records: dict[str, Any], study_name: str, 
     elif budget:
         lines.append(budget)
     if "machine" in this:  # the same seeds give the same episodes on this machine class, not on every one
-        m = this["machine"]
-        lines.append(f"Measured on {m['cpu']} (numpy SIMD {', '.join(m['numpy_simd'])}, OpenBLAS "
-                     f"{m['openblas_core']}; torch {m['torch']}, {m['torch_threads']} threads): on another CPU the "
-                     "rates agree within their intervals, not to the episode.")
+        lines.append(f"Measured on {machine_text(machine_columns(this['machine']))}; on another CPU the rates "
+                     "agree within their intervals, not to the episode.")
     lines.append(f"`roach-design study status {study_name}` prints these numbers from the study's storage.")
     return lines

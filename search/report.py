@@ -22,7 +22,7 @@ from search import study as studies  # noqa: E402
 from search.confirm import NOT_SHOWN_WHY, VERDICT_TEXT, budget_sentence, p_text  # noqa: E402
 from search.objective import trial_dir  # noqa: E402
 from search.spec import secondary_value, task_lines  # noqa: E402
-from search.store import MACHINE_COLUMNS, ResultStore  # noqa: E402
+from search.store import MACHINE_COLUMNS, ResultStore, machine_text  # noqa: E402
 
 
 def _save_mpl(ax_or_fig: Any, path: Path) -> Path:
@@ -159,12 +159,8 @@ def machine_lines(trials: pd.DataFrame) -> list[str]:
     known = trials.dropna(subset=["machine_cpu"])
     lines = ["- Machines the trials ran on (the trials' Parquet rows, `machine_*` columns):"]
     for key, group in known.groupby(list(MACHINE_COLUMNS), dropna=False, sort=False):
-        m = dict(zip(MACHINE_COLUMNS, key, strict=True))
-        simd = str(m["machine_numpy_simd"]).replace(",", ", ")
-        lines.append(f"  - {len(group)} trial{'s' * (len(group) != 1)} on {m['machine_cpu']}: numpy "
-                     f"{m['machine_numpy']} (SIMD {simd}, OpenBLAS {m['machine_openblas_core']}), "
-                     f"MuJoCo {m['machine_mujoco']}, torch {m['machine_torch']} ({m['machine_torch_cpu_capability']}, "
-                     f"{m['machine_torch_threads']} threads)")
+        lines.append(f"  - {len(group)} trial{'s' * (len(group) != 1)} on "
+                     + machine_text(dict(zip(MACHINE_COLUMNS, key, strict=True))))
     if len(known) < len(trials):
         n = len(trials) - len(known)
         lines.append(f"  - {n} trial{'s' * (n != 1)} without a machine record "

@@ -34,6 +34,15 @@ def machine_columns(record: dict[str, Any]) -> dict[str, Any]:
             for col, v in values.items()}
 
 
+def machine_text(columns: dict[str, Any]) -> str:
+    """One machine as a report and a build sheet write it, from its ``machine_columns``."""
+    c = columns
+    simd = str(c["machine_numpy_simd"]).replace(",", ", ")
+    return (f"{c['machine_cpu']}: numpy {c['machine_numpy']} (SIMD {simd}, OpenBLAS {c['machine_openblas_core']}), "
+            f"MuJoCo {c['machine_mujoco']}, torch {c['machine_torch']} ({c['machine_torch_cpu_capability']}, "
+            f"{c['machine_torch_threads']} threads)")
+
+
 def _param_type(path: str) -> pa.DataType:
     f = field_info(path)
     if "choices" in f.metadata:

@@ -27,7 +27,7 @@ from roach_design.sim.env import ACT_DIM, OBS_DIM
 from search import study as studies
 from search.report import importance_target, machine_lines
 from search.spec import load_spec, parse_spec, task_lines
-from search.store import MACHINE_COLUMNS, ResultStore, machine_columns
+from search.store import MACHINE_COLUMNS, ResultStore, machine_columns, machine_text
 
 GOOD = """
 [task]
@@ -219,7 +219,7 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
     exported = json.loads((out / "evaluation.json").read_text())
     assert exported["confirmed"]["trial"] == best["trial"]
     assert exported["confirmed"]["machine"] == json.loads(json.dumps(trained_on()))  # where the number was made
-    assert f"Measured on {trained_on()['cpu']} (numpy SIMD" in (out / "build_sheet.md").read_text()
+    assert f"Measured on {machine_text(here)}; on another CPU" in (out / "build_sheet.md").read_text()
 
 
 def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path, monkeypatch) -> None:
