@@ -48,7 +48,7 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
                    on_stage: Any = None) -> dict[str, Any]:
     """Fine-tune ``params``'s design with each confirmation seed and evaluate it on fresh seeds."""
     # lazy: torch only where the confirmation trains, so `study status` can read its summary without it
-    from policies.checkpoint import load_actor
+    from policies.checkpoint import load_actor, trained_on
     from policies.finetune import fine_tune, finished  # lazy: as above
 
     design = spec.design(params)
@@ -84,7 +84,8 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
     return {"params": params, "design_hash": design.digest(), "successes": successes, "episodes": n,
             "success_rate": k / n, "ci95": list(wilson_interval(k, n)), "rows": rows,
             "finetune_iterations": task0.iterations, "finetune_batch_actions": task0.batch_actions,
-            "policy": str(folder / "finetune-seed-0" / "policy") if task0.iterations > 0 else str(spec.base_policy_dir)}
+            "policy": str(folder / "finetune-seed-0" / "policy") if task0.iterations > 0 else str(spec.base_policy_dir),
+            "machine": trained_on()}
 
 
 def candidates(study: optuna.Study, spec: StudySpec) -> list[optuna.trial.FrozenTrial]:
@@ -118,16 +119,13 @@ def run_confirmation(study: optuna.Study, spec: StudySpec, run_dir: Path, sampli
             continue
         res = confirm_design(spec, dict(t.params), run_dir / "confirm" / h, sampling_workers,
                              (lambda s, n=t.number: on_stage(n, s)) if on_stage else None)
-        from policies.checkpoint import trained_on  # lazy: torch only where a design is fine-tuned
-
-        machine = trained_on()
-        where = machine_columns(machine)
+        where = machine_columns(res["machine"])
         rows = [{"trial": t.number, "design_hash": h, "baseline": bool(t.user_attrs.get("baseline")), **r, **where}
                 for r in res.pop("rows")]
         _atomic_write(pa.Table.from_pylist(rows, schema=CONFIRM_SCHEMA),
                       run_dir / "results" / "confirmations" / f"part-{h}.parquet")
         done[h] = {"trial": t.number, "baseline": bool(t.user_attrs.get("baseline")),
-                   "screening_success_rate": t.values[0], **res, "machine": machine}
+                   "screening_success_rate": t.values[0], **res}
         study.set_user_attr(CONFIRM_ATTR, done)  # after every design: an interrupted confirmation resumes
     return summary(study)
 

@@ -117,8 +117,9 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
         notes.append("- Pareto front of screening success against the magnets' mass (computed from the trials; "
                      "the study optimised success alone): " + ", ".join(
                          f"#{n} {v:.1%} at {m * 1000:.2f} g" for n, v, m in front))
+    trials = ResultStore(studies.run_dir(name) / "results").read_trials().to_pandas()  # read once, used twice
     if complete:
-        files["success_vs_params_png"] = _success_vs_params(name, spec, out / "success_vs_params.png")
+        files["success_vs_params_png"] = _success_vs_params(trials, spec, out / "success_vs_params.png")
     else:
         notes.append("- No plots: they are drawn from completed trials (`roach-design study run NAME`).")
     st = studies.status(name, storage)
@@ -144,7 +145,7 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
             md.append("")
     if "best_climb.mp4" in files:
         md += ["[the best design climbing](best_climb.mp4)", ""]
-    md += notes + machine_lines(ResultStore(studies.run_dir(name) / "results").read_trials().to_pandas())
+    md += notes + machine_lines(trials)
     (out / "index.md").write_text("\n".join(md) + "\n")
     files["index"] = out / "index.md"
     return files
@@ -229,9 +230,8 @@ def _cost_front(study: optuna.Study, spec: Any, path: Path) -> tuple[Path, list[
     return path, front
 
 
-def _success_vs_params(name: str, spec: Any, path: Path) -> Path:
-    table = ResultStore(studies.run_dir(name) / "results").read_trials().to_pandas()
-    done = table[table["state"] == "COMPLETE"]
+def _success_vs_params(trials: pd.DataFrame, spec: Any, path: Path) -> Path:
+    done = trials[trials["state"] == "COMPLETE"]
     params = [p.path for p in spec.space if not p.fixed]
     cols = min(3, max(1, len(params)))
     rows = -(-len(params) // cols)
