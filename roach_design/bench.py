@@ -22,6 +22,7 @@ from roach_design.core.design import Design, read_toml
 from roach_design.core.errors import OptionError, SpecError, UserError, collected, raise_all
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
+from roach_design.core.task import condition_name
 from roach_design.evaluation.evaluate import evaluate, paired, reached
 from roach_design.evaluation.stats import mean_over_draws, paired_difference, wilson_interval
 from roach_design.sim.env import ACT_DIM, FRAME_SKIP, ClimbEnv, EnvConfig
@@ -30,6 +31,7 @@ from roach_design.sim.sampling import Actor, Sampler, run_path
 from roach_design.sim.scripted import LoneRunner, ScriptedClimber
 from roach_design.sim.tasks import env_config_for
 from search import study as studies
+from search.spec import StudySpec, load_spec
 
 RATIO_TARGET = 0.8  # env sampling against bare mj_step on the same cores
 BATCH_TARGET_S = 3.5  # one TRPO batch on 2 cores
@@ -194,34 +196,73 @@ def load_panel(path: str | Path) -> list[tuple[str, Design]]:
 
 
 def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, seed: int = 0,
-                   workers: int = SAMPLING_WORKERS, task: FineTuneTask | None = None) -> dict[str, Any]:
+                   workers: int = SAMPLING_WORKERS, task: FineTuneTask | None = None,
+                   spec: str | Path | None = None) -> dict[str, Any]:
     """Zero-shot vs fine-tuned (a trial's fine-tune, ``FineTuneTask()``, unless ``task`` says
     otherwise) on each panel design, paired on the same episodes: the difference, its interval,
     McNemar's p, and the seconds per fine-tune. A fine-tune is one draw of its seed
-    (``task.seed``): another seed is another measurement of the same fine-tune."""
+    (``task.seed``): another seed is another measurement of the same fine-tune.
 
+    With ``spec`` (a study spec's path) each design meets that study's task as its trials do:
+    its arena conditions (episode ``i`` in condition ``i mod n``) and its physics drawn per
+    episode, in the fine-tune and both evaluations; ``task`` is then the spec's
+    (``load_spec(spec).finetune_task()``). A panel design that differs from an earlier one only
+    in fields the task sets is that design under this task: run once, named in ``same_as``."""
+
+    study = load_spec(spec) if spec is not None else None
     task = FineTuneTask() if task is None else task
-    rows = []
+    rows, same_as, runs, errors = [], {}, {}, []
+    for name, design in load_panel(panel):
+        with collected(errors, SpecError):  # every design's mistakes before any fine-tune
+            conditions = panel_conditions(study, name, design) if study else [design]
+            if (key := tuple(conditions)) in runs:
+                same_as[name] = runs[key]
+                continue
+            runs[key] = name
+            rows.append({"design": name, "conditions": conditions})
+    raise_all(errors)
     with tempfile.TemporaryDirectory() as tmp:
-        for name, design in load_panel(panel):
-            with Sampler(design, task.env_config(), n_workers=workers) as sampler:
-                zero = evaluate(load_actor(policy), design, "full", episodes, seed, sampler=sampler)
+        for row in rows:
+            name, conditions = row["design"], row.pop("conditions")
+            design, kw = conditions[0], {"conditions": conditions, "randomize": task.randomize}
+            with Sampler(design, task.env_config(), n_workers=workers, conditions=conditions) as sampler:
+                zero = evaluate(load_actor(policy), design, task.scenario, episodes, seed, task.horizon_s,
+                                sampler=sampler, **kw)
                 t0 = time.perf_counter()
                 fine_tune(policy, design, task, Path(tmp) / name, sampler=sampler)
                 ft_s = time.perf_counter() - t0
-                tuned = evaluate(load_actor(Path(tmp) / name), design, "full", episodes, seed, sampler=sampler)
+                tuned = evaluate(load_actor(Path(tmp) / name), design, task.scenario, episodes, seed, task.horizon_s,
+                                 sampler=sampler, **kw)
             c = paired(tuned, zero)
-            rows.append({"design": name, "zero_shot": c["b_success"], "fine_tuned": c["a_success"],
-                         "difference": c["difference"], "ci95": c["paired_ci95"], "mcnemar_p": c["mcnemar_p"],
-                         "finetune_s": ft_s,
-                         # per episode in seed order, so two runs can be paired (compare_panels)
-                         "zero_shot_outcomes": _bits(reached(zero)), "fine_tuned_outcomes": _bits(reached(tuned))})
+            row.update({"zero_shot": c["b_success"], "fine_tuned": c["a_success"],
+                        "difference": c["difference"], "ci95": c["paired_ci95"], "mcnemar_p": c["mcnemar_p"],
+                        "finetune_s": ft_s,
+                        # per episode in seed order, so two runs can be paired (compare_panels)
+                        "zero_shot_outcomes": _bits(reached(zero)), "fine_tuned_outcomes": _bits(reached(tuned))})
     mean = panel_mean(rows)
     worse = [r["design"] for r in rows if r["ci95"][1] < 0]
-    return {"policy": str(policy), "policy_weights_sha256": weights_digest(policy), "episodes": episodes,
-            "seed": seed, "finetune": task.__dict__, "designs": rows,
-            "mean_difference": mean["difference"], "mean_ci95": mean["ci95"], "mean_mcnemar_p": mean["mcnemar_p"],
-            "significantly_worse": worse, "max_finetune_s": max(r["finetune_s"] for r in rows)}
+    out = {"policy": str(policy), "policy_weights_sha256": weights_digest(policy), "episodes": episodes,
+           "seed": seed, "finetune": task.__dict__, "designs": rows,
+           "mean_difference": mean["difference"], "mean_ci95": mean["ci95"], "mean_mcnemar_p": mean["mcnemar_p"],
+           "significantly_worse": worse, "max_finetune_s": max(r["finetune_s"] for r in rows)}
+    if study is not None:  # absent without one, so runs from before it pair and pool with later plain runs
+        out["spec"] = str(spec)
+        out["task"] = {"fixed": study.fixed,
+                       "conditions": [condition_name(c) for c in study.conditions(study.design({}))],
+                       "same_as": same_as}
+    return out
+
+
+def panel_conditions(spec: StudySpec, name: str, design: Design) -> list[Design]:
+    """A panel design as the spec's trials would meet it: its fixed fields, in its arena conditions.
+
+    A design that sets a field the spec fixes to another value is not one the study can
+    reach, so it is refused by name rather than silently changed."""
+    have = design.to_dict()
+    errors = [SpecError(f"{name}: {path}", have[path], f"the value the spec fixes ({value!r}): every trial has it")
+              for path, value in spec.fixed.items() if have[path] != value]
+    raise_all(errors)
+    return spec.conditions(design)
 
 
 def panel_mean(rows: list[dict[str, Any]], a: str = "fine_tuned_outcomes",
@@ -241,7 +282,7 @@ def _bits(outcomes: list[bool]) -> str:
     return "".join("1" if o else "0" for o in outcomes)
 
 
-PAIRED_KEYS = ("policy", "episodes", "seed")  # what two panel runs must share to be paired episode by episode
+PAIRED_KEYS = ("policy", "episodes", "seed", "task")  # what two panel runs must share to be paired episode by episode
 
 
 def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_name: str = "B") -> dict[str, Any]:
@@ -287,7 +328,7 @@ def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_na
                        "episodes": mean["episodes"]}}
 
 
-DRAW_KEYS = ("policy", "episodes")  # what several draws of one fine-tune share; their seeds must differ
+DRAW_KEYS = ("policy", "episodes", "task")  # what several draws of one fine-tune share; their seeds must differ
 
 
 def pool_draws(runs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:

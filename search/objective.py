@@ -149,7 +149,7 @@ class Objective:
         values = {p.path: p.suggest(trial) for p in spec.space if not p.fixed}
         trial.set_user_attr("baseline", bool(trial.user_attrs.get("baseline", False)))
         # the values tried go in every row, a refused design's included
-        row.update({p.path: p.value for p in spec.space if p.fixed})
+        row.update(spec.fixed)
         row.update(values)
         try:
             self.on_stage(trial.number, "build")

@@ -125,10 +125,14 @@ class StudySpec:
     def directions(self) -> list[str]:
         return ["maximize"] + (["minimize"] if self.secondary_objective else [])
 
+    @property
+    def fixed(self) -> dict[str, Any]:
+        """The design fields the spec holds at one value: every trial has them."""
+        return {p.path: p.value for p in self.space if p.fixed}
+
     def design(self, values: dict[str, Any]) -> Design:
         """The trial's mechanism: defaults, fixed values, then the sampled ones (no task applied)."""
-        fixed = {p.path: p.value for p in self.space if p.fixed}
-        return Design.from_dict({**fixed, **values})
+        return Design.from_dict({**self.fixed, **values})
 
     def conditions(self, design: Design) -> list[Design]:
         """The design in every arena condition of the task (obstacles x channel widths).

@@ -30,6 +30,7 @@ from roach_design.evaluation.evaluate import (
 from roach_design.evaluation.stats import wilson_interval
 from roach_design.sim.sampling import Path as Episode
 from roach_design.sim.scripted import ScriptedClimber
+from search.spec import load_spec
 
 
 def _png_ok(path) -> bool:
@@ -253,6 +254,70 @@ def test_bench_finetune_fine_tunes_each_panel_design_with_the_seed_and_kl_it_is_
     assert same["pooled"]["difference"] == 0.0 and same["pooled"]["episodes"] == 2
     # the weights by content, so draws of another policy at the same path are told apart (bench draws)
     assert out["policy_weights_sha256"] == hashlib.sha256((tmp_path / "base" / "weights.npz").read_bytes()).hexdigest()
+
+
+def test_bench_finetune_with_a_spec_runs_each_design_as_that_studys_trials_do(tmp_path, monkeypatch) -> None:
+    """`bench finetune --spec`: the spec's fine-tune (budget, KL, horizon, physics drawn per episode) and its
+    arena conditions reach the fine-tune and both evaluations; a panel design the task makes equal to an
+    earlier one is run once and named; a design at odds with a fixed field is refused; the run pairs and pools
+    only with runs of the same task."""
+    from dataclasses import replace
+
+    from click.testing import CliRunner
+
+    import roach_design.bench as bench_module
+    from roach_design.cli import main
+
+    torch.manual_seed(0)
+    checkpoint.save(checkpoint.robot_trpo(), tmp_path / "base")
+    spec = tmp_path / "spec.toml"
+    spec.write_text('[task]\nscenario = "II"\nhorizon_s = 2.0\nobstacles = ["step:0.03", "step:0.05"]\n'
+                    'channel_widths_m = [0.12, 0.2]\n[task.randomize]\nshell_friction = [0.2, 0.4]\n'
+                    '[budget]\nfinetune_iterations = 1\nfinetune_batch_actions = 40\nfinetune_max_kl = 0.02\n'
+                    '[space]\n"magnets.cover_m" = { low = 0.0, high = 0.003 }\n"robot.k_rel" = { value = 9.74 }\n')
+    panel = tmp_path / "panel.toml"
+    panel.write_text('[[design]]\nname = "default"\n[[design]]\nname = "narrow"\n"arena.channel_width_m" = 0.12\n'
+                     '[[design]]\nname = "thin-plate"\n"magnets.cover_m" = 0.001\n')
+    tasks, evals = [], []
+    real_ft, real_eval = bench_module.fine_tune, bench_module.evaluate
+
+    def ft(policy, design, task, out, **kw):
+        tasks.append(task)
+        return real_ft(policy, design, task, out, **kw)
+
+    def ev(actor, design, scenario, episodes, seed, horizon_s, **kw):
+        evals.append((design.magnets.cover_m, scenario, horizon_s, [bench_module.condition_name(c)
+                                                                    for c in kw["conditions"]], kw["randomize"]))
+        return real_eval(actor, design, scenario, episodes, seed, horizon_s, **kw)
+
+    monkeypatch.setattr(bench_module, "fine_tune", ft)
+    monkeypatch.setattr(bench_module, "evaluate", ev)
+    args = ["bench", "finetune", "--panel", str(panel), "--policy", str(tmp_path / "base"), "--episodes", "4",
+            "--seed", "2", "--finetune-seed", "7", "--spec", str(spec), "--workers", "0"]
+    res = CliRunner().invoke(main, [*args, "--json"], catch_exceptions=False)
+    out = json.loads(res.output)
+    trial_task = replace(load_spec(spec).finetune_task(), seed=7)
+    assert trial_task.max_kl == 0.02 and trial_task.randomize == (("shell_friction", 0.2, 0.4),)
+    assert tasks == [trial_task, trial_task]  # the narrow channel is the task's: not fine-tuned again
+    conditions = ["step:0.03 in 0.12 m", "step:0.03 in 0.2 m", "step:0.05 in 0.12 m", "step:0.05 in 0.2 m"]
+    assert evals == [(c, "II", 2.0, conditions, trial_task.randomize) for c in (0.002, 0.002, 0.001, 0.001)]
+    assert [r["design"] for r in out["designs"]] == ["default", "thin-plate"]
+    assert out["task"] == {"fixed": {"robot.k_rel": 9.74}, "conditions": conditions, "same_as": {"narrow": "default"}}
+    assert out["spec"] == str(spec) and out["finetune"]["horizon_s"] == 2.0
+    text = CliRunner().invoke(main, [*args, "--max-kl", "0.01"], catch_exceptions=False).output
+    assert tasks[-1].max_kl == 0.01  # given, --max-kl overrides the spec's
+    assert "narrow: the same as default under this task" in text and "4 conditions" in text
+    assert "shell_friction 0.2-0.4" in text
+    # a plain run of the same episodes is another task: neither paired nor pooled with this one
+    plain = {**out, "seed": 3, "finetune": {**out["finetune"], "seed": 8}}
+    plain.pop("task")
+    with pytest.raises(bench_module.OptionError, match="task"):
+        bench_module.compare_panels(out, {**plain, "seed": 2})
+    with pytest.raises(bench_module.OptionError, match="task"):
+        bench_module.pool_draws([out, plain], ["spec.json", "plain.json"])
+    panel.write_text('[[design]]\nname = "stiff"\n"robot.k_rel" = 12.0\n')
+    refused = CliRunner().invoke(main, [*args])
+    assert refused.exit_code == 2 and "stiff: robot.k_rel" in refused.output and "9.74" in refused.output
 
 
 def test_the_panel_mean_difference_carries_its_paired_interval() -> None:

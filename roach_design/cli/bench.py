@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -126,14 +127,24 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
               help="seed of each design's fine-tune (its budget and horizon stay a trial's); "
                    "--seed picks the episodes")
 @finetune_max_kl_option
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False),
+              help="a study spec: fine-tune and evaluate as its trials do (its budget, KL, fixed fields, arena "
+                   "conditions and per-episode physics); --max-kl, if given, overrides its KL")
 @click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--json", "as_json", is_flag=True)
-def bench_finetune_cmd(panel, policy_dir, episodes, seed, finetune_seed, max_kl, workers, as_json) -> None:
+@click.pass_context
+def bench_finetune_cmd(ctx, panel, policy_dir, episodes, seed, finetune_seed, max_kl, spec_path, workers,
+                       as_json) -> None:
     """Does the per-design fine-tune help? Zero-shot vs fine-tuned on a panel of designs, paired."""
 
     load_panel(panel)
     check(policy_dir)
-    res = bench_finetune(panel, policy_dir, episodes, seed, workers, FineTuneTask(seed=finetune_seed, max_kl=max_kl))
+    task = FineTuneTask(seed=finetune_seed, max_kl=max_kl)
+    if spec_path is not None:
+        given = ctx.get_parameter_source("max_kl") is not click.core.ParameterSource.DEFAULT
+        task = replace(load_spec(spec_path).finetune_task(), seed=finetune_seed,
+                       **({"max_kl": max_kl} if given else {}))
+    res = bench_finetune(panel, policy_dir, episodes, seed, workers, task, spec=spec_path)
     if as_json:
         click.echo(_json(res))
         return
@@ -141,6 +152,15 @@ def bench_finetune_cmd(panel, policy_dir, episodes, seed, finetune_seed, max_kl,
     for r in res["designs"]:
         click.echo(f"{r['design']:<22} {r['zero_shot']:9.1%} {r['fine_tuned']:7.1%} {r['difference']:+7.1%}  "
                    f"{r['ci95'][0]:+.1%} to {r['ci95'][1]:+.1%}  {r['mcnemar_p']:7.3f} {r['finetune_s']:5.0f}")
+    if "task" in res:
+        t, f = res["task"], res["finetune"]
+        drawn = ", ".join(f"{n} {lo:g}-{hi:g}" for n, lo, hi in f["randomize"])
+        click.echo(f"as {res['spec']}'s trials: {f['iterations']} x {f['batch_actions']:,} actions, "
+                   f"{f['scenario']} task, {f['horizon_s']:g} s, {len(t['conditions'])} conditions "
+                   f"({'; '.join(t['conditions'])})" + (f", physics drawn per episode ({drawn})" if drawn else ""))
+        for name, other in t["same_as"].items():
+            click.echo(f"{name}: the same as {other} under this task (the fields it changes are the task's), "
+                       "so not run again")
     click.echo(f"{res['episodes']} episodes of seed {res['seed']} a design, fine-tune seed {res['finetune']['seed']}, "
                f"KL {res['finetune']['max_kl']:g}: "
                f"mean difference {res['mean_difference']:+.1%} [{res['mean_ci95'][0]:+.1%}, "
