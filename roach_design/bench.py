@@ -378,7 +378,8 @@ def pool_draws(runs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
               "mean_ci95": _within_draw(run["designs"])} for name, run in zip(names, runs, strict=True)]
     designs = [{"design": d, **mean_over_draws([run["designs"][i]["difference"] for run in runs])}
                for i, d in enumerate(panel)]
-    return {"policy": first["policy"], "episodes": first["episodes"], "finetune": task, "draws": draws,
+    return {"policy": first["policy"], "episodes": first["episodes"], "finetune": task,
+            **{k: first[k] for k in ("spec", "task") if k in first}, "draws": draws,
             "designs": designs, "mean": mean_over_draws([d["mean_difference"] for d in draws])}
 
 

@@ -315,6 +315,8 @@ def test_bench_finetune_with_a_spec_runs_each_design_as_that_studys_trials_do(tm
         bench_module.compare_panels(out, {**plain, "seed": 2})
     with pytest.raises(bench_module.OptionError, match="task"):
         bench_module.pool_draws([out, plain], ["spec.json", "plain.json"])
+    pooled = bench_module.pool_draws([out, {**plain, "task": out["task"]}], ["a.json", "b.json"])
+    assert (pooled["spec"], pooled["task"]) == (str(spec), out["task"])  # the draws say whose trials they are
     panel.write_text('[[design]]\nname = "stiff"\n"robot.k_rel" = 12.0\n')
     refused = CliRunner().invoke(main, [*args])
     assert refused.exit_code == 2 and "stiff: robot.k_rel" in refused.output and "9.74" in refused.output

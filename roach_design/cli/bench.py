@@ -222,7 +222,7 @@ def bench_draws_cmd(paths: tuple[str, ...], as_json: bool) -> None:
         return
     task = ", ".join(f"{k} {v}" for k, v in res["finetune"].items() if k in ("max_kl", "iterations", "batch_actions"))
     click.echo(f"{len(paths)} draws of one fine-tune ({task}) from {res['policy']}, "
-               f"{res['episodes']} episodes a design")
+               f"{res['episodes']} episodes a design" + (f", as {res['spec']}'s trials" if "spec" in res else ""))
     click.echo(f"{'run':<60} {'seed':>4} {'ft seed':>7} {'panel mean':>10}  within the draw")
     for d in res["draws"]:
         within = f"[{d['mean_ci95'][0]:+.1%}, {d['mean_ci95'][1]:+.1%}]" if d["mean_ci95"] else "(no outcomes)"
