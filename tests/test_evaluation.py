@@ -274,7 +274,8 @@ def test_bench_finetune_with_a_spec_runs_each_design_as_that_studys_trials_do(tm
     spec.write_text('[task]\nscenario = "II"\nhorizon_s = 2.0\nobstacles = ["step:0.03", "step:0.05"]\n'
                     'channel_widths_m = [0.12, 0.2]\n[task.randomize]\nshell_friction = [0.2, 0.4]\n'
                     '[budget]\nfinetune_iterations = 1\nfinetune_batch_actions = 40\nfinetune_max_kl = 0.02\n'
-                    '[space]\n"magnets.cover_m" = { low = 0.0, high = 0.003 }\n"robot.k_rel" = { value = 9.74 }\n')
+                    '[space]\n"magnets.cover_m" = { low = 0.0, high = 0.003 }\n"robot.k_rel" = { value = 9.74 }\n'
+                    f'[study]\nbase_policy = "{tmp_path / "base"}"\n')
     panel = tmp_path / "panel.toml"
     panel.write_text('[[design]]\nname = "default"\n[[design]]\nname = "narrow"\n"arena.channel_width_m" = 0.12\n'
                      '[[design]]\nname = "thin-plate"\n"magnets.cover_m" = 0.001\n')
@@ -292,7 +293,7 @@ def test_bench_finetune_with_a_spec_runs_each_design_as_that_studys_trials_do(tm
 
     monkeypatch.setattr(bench_module, "fine_tune", ft)
     monkeypatch.setattr(bench_module, "evaluate", ev)
-    args = ["bench", "finetune", "--panel", str(panel), "--policy", str(tmp_path / "base"), "--episodes", "4",
+    args = ["bench", "finetune", "--panel", str(panel), "--episodes", "4",  # the spec's base policy
             "--seed", "2", "--finetune-seed", "7", "--spec", str(spec), "--workers", "0"]
     res = CliRunner().invoke(main, [*args, "--json"], catch_exceptions=False)
     out = json.loads(res.output)
@@ -303,7 +304,7 @@ def test_bench_finetune_with_a_spec_runs_each_design_as_that_studys_trials_do(tm
     assert evals == [(c, "II", 2.0, conditions, trial_task.randomize) for c in (0.002, 0.002, 0.001, 0.001)]
     assert [r["design"] for r in out["designs"]] == ["default", "thin-plate"]
     assert out["task"] == {"fixed": {"robot.k_rel": 9.74}, "conditions": conditions, "same_as": {"narrow": "default"}}
-    assert out["spec"] == str(spec) and out["finetune"]["horizon_s"] == 2.0
+    assert out["spec"] == str(spec) and out["finetune"]["horizon_s"] == 2.0 and out["policy"] == str(tmp_path / "base")
     text = CliRunner().invoke(main, [*args, "--max-kl", "0.01"], catch_exceptions=False).output
     assert tasks[-1].max_kl == 0.01  # given, --max-kl overrides the spec's
     assert "narrow: the same as default under this task" in text and "4 conditions" in text

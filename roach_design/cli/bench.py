@@ -128,8 +128,8 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
                    "--seed picks the episodes")
 @finetune_max_kl_option
 @click.option("--spec", "spec_path", type=click.Path(dir_okay=False),
-              help="a study spec: fine-tune and evaluate as its trials do (its budget, KL, fixed fields, arena "
-                   "conditions and per-episode physics); --max-kl, if given, overrides its KL")
+              help="a study spec: fine-tune and evaluate as its trials do (its base policy, budget, KL, fixed "
+                   "fields, arena conditions and per-episode physics); --policy and --max-kl, if given, override")
 @click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--json", "as_json", is_flag=True)
 @click.pass_context
@@ -138,12 +138,16 @@ def bench_finetune_cmd(ctx, panel, policy_dir, episodes, seed, finetune_seed, ma
     """Does the per-design fine-tune help? Zero-shot vs fine-tuned on a panel of designs, paired."""
 
     load_panel(panel)
-    check(policy_dir)
     task = FineTuneTask(seed=finetune_seed, max_kl=max_kl)
     if spec_path is not None:
-        given = ctx.get_parameter_source("max_kl") is not click.core.ParameterSource.DEFAULT
-        task = replace(load_spec(spec_path).finetune_task(), seed=finetune_seed,
-                       **({"max_kl": max_kl} if given else {}))
+        spec = load_spec(spec_path)
+
+        def given(name: str) -> bool:
+            return ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT
+
+        task = replace(spec.finetune_task(), seed=finetune_seed, **({"max_kl": max_kl} if given("max_kl") else {}))
+        policy_dir = policy_dir if given("policy_dir") else str(spec.base_policy_dir)  # the trials' base policy
+    check(policy_dir)
     res = bench_finetune(panel, policy_dir, episodes, seed, workers, task, spec=spec_path)
     if as_json:
         click.echo(_json(res))
