@@ -205,12 +205,13 @@ def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, s
 
     With ``spec`` (a study spec's path) each design meets that study's task as its trials do:
     its arena conditions (episode ``i`` in condition ``i mod n``) and its physics drawn per
-    episode, in the fine-tune and both evaluations; ``task`` is then the spec's
-    (``load_spec(spec).finetune_task()``). A panel design that differs from an earlier one only
+    episode, in the fine-tune and both evaluations; ``task`` defaults to the spec's fine-tune
+    (``finetune_task()``). A panel design that differs from an earlier one only
     in fields the task sets is that design under this task: run once, named in ``same_as``."""
 
     study = load_spec(spec) if spec is not None else None
-    task = FineTuneTask() if task is None else task
+    if task is None:  # the trials' own fine-tune, never a plain one on the spec's conditions
+        task = study.finetune_task() if study else FineTuneTask()
     rows, same_as, runs, errors = [], {}, {}, []
     for name, design in load_panel(panel):
         with collected(errors, SpecError):  # every design's mistakes before any fine-tune
