@@ -1,19 +1,20 @@
 """Where a spec panel's fine-tune gains: zero-shot and fine-tuned by arena condition, over draws.
 
 python docs/experiments/panel_by_condition.py RUN.json [RUN.json ...] [--by obstacle|condition]
-e.g. the six committed study-task draws, docs/bench-finetune-panel-study-seed*.json. Each run is
+e.g. the six committed study-task draws, docs/bench-finetune-panel-study-seed{1-ft0,...,6-ft5}.json. Each run is
 a `bench finetune --spec ... --json` draw; episode i met condition i mod n of the run's
 `task.conditions` (as a trial's episodes do). Per design and group (the obstacle, or the whole
 condition) it prints the zero-shot and fine-tuned rates over all the draws' episodes and the
 fine-tuned-minus-zero-shot difference averaged over draws with Student's t interval over them
-(`mean_over_draws`, as `bench draws` does for a whole design), so the fine-tune seed's spread is
-in the interval. Reads the JSON only: seconds.
+(`mean_over_draws`, as `bench draws` does for a whole design, and refusing what it refuses), so
+the fine-tune seed's spread is in the interval. Reads the JSON only: seconds.
 """
 
 import json
 import sys
 from collections import defaultdict
 
+from roach_design.bench import pool_draws
 from roach_design.evaluation.stats import mean_over_draws
 
 
@@ -27,6 +28,8 @@ def main(paths: list[str], by: str) -> None:
         raise SystemExit("every run must be a `bench finetune --spec` run (its JSON has `task`)")
     if len({tuple(r["task"]["conditions"]) for r in runs}) != 1:
         raise SystemExit("the runs met different arena conditions")
+    if len(runs) > 1:
+        pool_draws(runs, paths)  # refuses runs that are not independent draws of one fine-tune, by name
     conditions = runs[0]["task"]["conditions"]
     groups = list(dict.fromkeys(group_of(c, by) for c in conditions))
     for name in [d["design"] for d in runs[0]["designs"]]:
