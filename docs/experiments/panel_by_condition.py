@@ -13,6 +13,7 @@ the fine-tune seed's spread is in the interval. Reads the JSON only: seconds.
 import json
 import sys
 from collections import defaultdict
+from pathlib import Path
 
 from roach_design.bench import pool_draws
 from roach_design.evaluation.stats import mean_over_draws
@@ -23,7 +24,7 @@ def group_of(condition: str, by: str) -> str:
 
 
 def main(paths: list[str], by: str) -> None:
-    runs = [json.load(open(p)) for p in paths]
+    runs = [json.loads(Path(p).read_text()) for p in paths]
     if any("task" not in r for r in runs):
         raise SystemExit("every run must be a `bench finetune --spec` run (its JSON has `task`)")
     if len({tuple(r["task"]["conditions"]) for r in runs}) != 1:
