@@ -13,20 +13,19 @@ import json
 import sys
 from dataclasses import dataclass, replace
 
-from policies.curriculum import final_stage
 from policies.finetune_task import FineTuneTask
 from roach_design.bench import bench_finetune
-from roach_design.sim.env import EnvConfig
+from roach_design.sim.env import MIX, EnvConfig
 from search.spec import load_spec
 
 
 @dataclass(frozen=True)
 class MixStartTask(FineTuneTask):
-    """A trial's fine-tune whose batches start as the last curriculum stage's do."""
+    """A trial's fine-tune whose batches start as the last curriculum stage's do: its config
+    already carries that stage's ``mix_weights`` (as ``finetune_variants.py``'s ``starts:mix``)."""
 
     def env_config(self) -> EnvConfig:
-        stage = final_stage(self.curriculum).env_config()
-        return replace(super().env_config(), start=stage.start, mix_weights=stage.mix_weights)
+        return replace(super().env_config(), start=MIX)
 
 
 if __name__ == "__main__":
