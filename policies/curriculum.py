@@ -11,7 +11,7 @@ from roach_design.core.design import Design, read_toml
 from roach_design.core.errors import OptionError, SpecError, UserError, collected, raise_all
 from roach_design.core.limits import MAX_EPISODES, MAX_HORIZON_S, MAX_ITERATIONS
 from roach_design.core.task import apply_obstacle
-from roach_design.sim.env import CONTROL_DT_S, EnvConfig, RewardWeights
+from roach_design.sim.env import CONTROL_DT_S, EnvConfig, RewardWeights, randomize_table
 
 DEFAULT_CURRICULUM = Path(__file__).with_name("curriculum.toml")
 PAPER_CURRICULUM = Path(__file__).with_name("curriculum-paper.toml")  # the paper's stages, from scratch
@@ -49,6 +49,10 @@ class Stage:
     design_samples: int = 0
     # with design_samples 0: the batch's paths go in turn to the stage's own design on each of these
     design_obstacles: tuple[str, ...] = ()
+    # physics drawn per episode, as a study's [task.randomize] draws it: a TOML table of
+    # name = [low, high] (roach_design.sim.env.RANDOMIZABLE), so a stage can train on the
+    # spread of conditions a study scores on
+    randomize: tuple[tuple[str, float, float], ...] = ()
 
     def design(self, base: Design) -> Design:
         return base.replace(**{
@@ -63,7 +67,7 @@ class Stage:
                          connections=self.connections,
                          horizon_actions=self.horizon_actions, weights=weights,
                          terminate_on_success=self.kind == "imitate" or self.success_pays_horizon,
-                         success_pays_horizon=self.success_pays_horizon)
+                         success_pays_horizon=self.success_pays_horizon, randomize=self.randomize)
 
     def plateaued(self, returns: list[float]) -> bool:
         w = self.plateau_window
@@ -102,6 +106,8 @@ def _value(w: str, key: str, default: object, v: object) -> object:
         return checks.integer(w, v, *map(int, _STAGE_RANGES[key]))
     if isinstance(default, float):
         return checks.number(w, v, *_STAGE_RANGES[key])
+    if key == "randomize":
+        return randomize_table(w, v)
     if isinstance(default, tuple) and key == "mix_weights":  # the one list of numbers
         if not isinstance(v, list) or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v):
             raise SpecError(w, v, "a list of numbers, one weight for each start (train, I, II, III)")

@@ -23,7 +23,7 @@ from roach_design.core.limits import (
 )
 from roach_design.core.seeding import path_seed
 from roach_design.core.task import apply_obstacle, condition_name
-from roach_design.sim.env import RANDOMIZABLE
+from roach_design.sim.env import randomize_table
 from roach_design.sim.tasks import SCENARIO_STARTS
 
 SECONDARY_OBJECTIVES = ("total_magnet_mass_kg", "max_tension_n")
@@ -203,24 +203,6 @@ _int, _number, _text, _bool = checks.integer, checks.number, checks.text, checks
 SAMPLER_STREAM, CONFIRM_STREAM, PRUNER_STREAM = 7_001, 7_002, 7_003  # path_seed streams of the spec's seed
 
 
-def _randomize(where: str, v: Any) -> tuple[tuple[str, float, float], ...]:
-    """``[task.randomize]``: name = [low, high] for each physical quantity drawn per episode."""
-    if not isinstance(v, dict):
-        raise SpecError(where, v, f"a table of name = [low, high]; names: {', '.join(RANDOMIZABLE)}")
-    out = []
-    for name, rng in v.items():
-        if name not in RANDOMIZABLE:
-            raise SpecError(f"{where}.{name}", rng, f"one of {', '.join(RANDOMIZABLE)}")
-        a, b = RANDOMIZABLE[name]
-        if not isinstance(rng, list) or len(rng) != 2:
-            raise SpecError(f"{where}.{name}", rng, "[low, high]")
-        lo, hi = (_number(f"{where}.{name}", x, a, b) for x in rng)
-        if lo > hi:
-            raise SpecError(f"{where}.{name}", rng, "low at most high")
-        out.append((name, lo, hi))
-    return tuple(out)
-
-
 def _list(where: str, v: Any, item: Any) -> tuple[Any, ...]:
     if not isinstance(v, list) or not v:
         raise SpecError(where, v, "a non-empty list")
@@ -291,7 +273,7 @@ _SCHEMA: dict[str, dict[str, tuple[str | None, Any]]] = {
              "obstacles": ("obstacles", lambda w, v: _list(w, v, _text)),
              "channel_widths_m": ("channel_widths_m", lambda w, v: _list(w, v, lambda ww, x: _number(ww, x, 0.0, 1.0))),
              "search_arena": ("search_arena", _bool),
-             "randomize": ("randomize", _randomize),
+             "randomize": ("randomize", randomize_table),
              "horizon_s": ("horizon_s", lambda w, v: _number(w, v, 0.0, MAX_HORIZON_S, low_open=True))},
     "confirm": {"top_k": ("confirm_top_k", lambda w, v: _int(w, v, 0, 100)),
                 "episodes": ("confirm_episodes", lambda w, v: _int(w, v, 2, MAX_EPISODES)),

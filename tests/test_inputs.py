@@ -294,3 +294,16 @@ def test_broken_inputs_reach_the_terminal_as_one_line(tmp_path, base) -> None:
         assert res.returncode == 2, res.stderr
         assert "Traceback" not in res.stderr and "Aborted" not in res.stderr
         assert len(res.stderr.strip().splitlines()) == 1 and "is not allowed" in res.stderr
+
+
+def test_a_stage_draws_physics_per_episode_as_a_study_does(tmp_path) -> None:
+    f = tmp_path / "cur.toml"
+    f.write_text('[[stage]]\nname = "a"\n[stage.randomize]\nshell_friction = [0.2, 0.4]\nmagnet_strength = [0.85, 1]\n')
+    (stage,) = load_curriculum(f)
+    assert stage.env_config().randomize == (("shell_friction", 0.2, 0.4), ("magnet_strength", 0.85, 1.0))
+    f.write_text('[[stage]]\nname = "a"\nrandomize = {gravity = [1, 2], shell_friction = [0.4, 0.2]}\n'
+                 '[[stage]]\nname = "b"\nrandomize = {shell_friction = [0.2, "0.4"]}\n')
+    with pytest.raises(SpecError) as err:
+        load_curriculum(f)
+    assert [e.path for e in err.value.errors()] == ["stage[0].randomize.gravity", "stage[1].randomize.shell_friction"]
+    assert "floor_friction" in str(err.value.errors()[0])

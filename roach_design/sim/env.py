@@ -31,7 +31,7 @@ from mjcf_builder.physics import SHELL_PRIORITY, TIMESTEP_S
 from mjcf_builder.runtime import BACK, FRONT, SceneIndex, has_warning, quat_to_euler
 from mjcf_builder.scene import compile_model
 from roach_design.core.design import MAGNET_PROUD_M, Design
-from roach_design.core.errors import OptionError
+from roach_design.core.errors import OptionError, SpecError
 from roach_design.core.seeding import ENV_STREAM, stream_rng
 from roach_design.core.task import PAPER_BACK_START_XY_M
 from roach_design.sim.design_space import design_features
@@ -92,6 +92,27 @@ RANDOMIZABLE = {
     "magnet_strength": (0.3, 2.0),  # factor on the magnetostatic pull (grade and size tolerance)
     "contact_timeconst_s": (0.002, 0.02),  # every contact's solref time constant (2 ms nominal)
 }
+
+
+def randomize_table(where: str, v: Any) -> tuple[tuple[str, float, float], ...]:
+    """A TOML table of name = [low, high], one physical quantity drawn per episode each: the
+    study spec's ``[task.randomize]`` and a curriculum stage's ``randomize`` read alike."""
+    if not isinstance(v, dict):
+        raise SpecError(where, v, f"a table of name = [low, high]; names: {', '.join(RANDOMIZABLE)}")
+    out = []
+    for name, rng in v.items():
+        w = f"{where}.{name}"
+        if name not in RANDOMIZABLE:
+            raise SpecError(w, rng, f"one of {', '.join(RANDOMIZABLE)}")
+        a, b = RANDOMIZABLE[name]
+        if (not isinstance(rng, list) or len(rng) != 2
+                or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in rng)):
+            raise SpecError(w, rng, f"[low, high], two numbers from {a:g} to {b:g}")
+        lo, hi = float(rng[0]), float(rng[1])
+        if not (math.isfinite(lo) and math.isfinite(hi) and a <= lo <= hi <= b):
+            raise SpecError(w, rng, f"[low, high] with {a:g} <= low <= high <= {b:g}")
+        out.append((name, lo, hi))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
