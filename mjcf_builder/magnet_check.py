@@ -24,15 +24,16 @@ def magnetostatic_pull(design: Design, gaps_m: tuple[float, ...]) -> np.ndarray:
     return force_curve(magnet_spec(mg), [g + 2 * mg.cover_m for g in gaps_m])
 
 
-def gap_for_pull_loss(design: Design, loss: float) -> float:
+def gap_for_pull_loss(design: Design, loss: float, contact_n: float | None = None) -> float:
     """Extra face-plate gap (m) that costs ``loss`` (a fraction) of the contact pull, by magnetostatics:
-    what a builder's thicker plate or set-back face does to the pull the climbs depend on."""
+    what a builder's thicker plate or set-back face does to the pull the climbs depend on.
+    ``contact_n``: that pull, if the caller has it already (it is computed otherwise)."""
     mg = design.magnets
     if mg.model == "paper":
         raise ValueError("the paper's idealised connection has a constant pull: no gap loses a fraction of it")
     if not 0.0 < loss < 1.0:
         raise ValueError(f"loss must be a fraction between 0 and 1 (exclusive), got {loss!r}")
-    contact = float(magnetostatic_pull(design, (0.0,))[0])
+    contact = float(magnetostatic_pull(design, (0.0,))[0]) if contact_n is None else contact_n
     return smallest_gap_for_force(magnet_spec(mg), (1.0 - loss) * contact) - 2 * mg.cover_m
 
 
@@ -58,7 +59,11 @@ def simulated_pull(design: Design, gaps_m: tuple[float, ...]) -> np.ndarray:
 def magnet_report(design: Design, gaps_m: tuple[float, ...] = REPORT_GAPS_M) -> dict[str, Any]:
     mg = design.magnets
     statics = magnetostatic_pull(design, gaps_m)
-    contact = float(magnetostatic_pull(design, (0.0,))[0])
+
+    def pull(gap_m: float) -> float:  # from the curve where it holds the gap: each force is solved once
+        return float(statics[gaps_m.index(gap_m)] if gap_m in gaps_m else magnetostatic_pull(design, (gap_m,))[0])
+
+    contact = pull(0.0)
     return {
         "model": mg.model,
         "magnet": {"shape": mg.shape, "diameter_m": mg.diameter_m, "thickness_m": mg.thickness_m, "grade": mg.grade,
@@ -67,10 +72,10 @@ def magnet_report(design: Design, gaps_m: tuple[float, ...] = REPORT_GAPS_M) -> 
         "magnetostatic_n": [float(f) for f in statics],
         "simulated_n": [float(f) for f in simulated_pull(design, gaps_m)],
         "contact_pull_n": contact,
-        "pull_at_2mm_n": float(magnetostatic_pull(design, (0.002,))[0]),
+        "pull_at_2mm_n": pull(0.002),
         # both pairs face to face: what a straight pull must exceed to part the robots
         "break_away_n": 2 * contact,
         # a thicker plate or a face set back by this much costs that share of the pull
         "extra_gap_for_pull_loss_m": ({} if mg.model == "paper"
-                                      else {f"{f:g}": gap_for_pull_loss(design, f) for f in PULL_LOSSES}),
+                                      else {f"{f:g}": gap_for_pull_loss(design, f, contact) for f in PULL_LOSSES}),
     }
