@@ -102,17 +102,29 @@ def randomize_table(where: str, v: Any) -> tuple[tuple[str, float, float], ...]:
     out = []
     for name, rng in v.items():
         w = f"{where}.{name}"
-        if name not in RANDOMIZABLE:
-            raise SpecError(w, rng, f"one of {', '.join(RANDOMIZABLE)}")
-        a, b = RANDOMIZABLE[name]
-        if (not isinstance(rng, list) or len(rng) != 2
-                or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in rng)):
-            raise SpecError(w, rng, f"[low, high], two numbers from {a:g} to {b:g}")
+        if allowed := randomize_mistake(name):  # the name first: its range means nothing without it
+            raise SpecError(w, rng, allowed)
+        if not isinstance(rng, list) or len(rng) != 2 or not all(
+                isinstance(x, int | float) and not isinstance(x, bool) for x in rng):
+            raise SpecError(w, rng, "two numbers: " + str(randomize_mistake(name, math.nan, math.nan)))
         lo, hi = float(rng[0]), float(rng[1])
-        if not (math.isfinite(lo) and math.isfinite(hi) and a <= lo <= hi <= b):
-            raise SpecError(w, rng, f"[low, high] with {a:g} <= low <= high <= {b:g}")
+        if allowed := randomize_mistake(name, lo, hi):
+            raise SpecError(w, rng, allowed)
         out.append((name, lo, hi))
     return tuple(out)
+
+
+def randomize_mistake(name: str, lo: float | None = None, hi: float | None = None) -> str | None:
+    """What is allowed, if ``name`` drawn from [lo, hi] is not (without a range: if the name is
+    not): the one rule both a table and an ``EnvConfig`` built in code are held to."""
+    if name not in RANDOMIZABLE:
+        return f"one of {', '.join(RANDOMIZABLE)}"
+    if lo is None or hi is None:
+        return None
+    a, b = RANDOMIZABLE[name]
+    if not (math.isfinite(lo) and math.isfinite(hi) and a <= lo <= hi <= b):
+        return f"[low, high] with {a:g} <= low <= high <= {b:g}"
+    return None
 
 
 @dataclass(frozen=True)
@@ -155,11 +167,8 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         for name, lo, hi in self.randomize:
-            if name not in RANDOMIZABLE:
-                raise OptionError(f"task.randomize.{name}", [lo, hi], f"one of {', '.join(RANDOMIZABLE)}")
-            a, b = RANDOMIZABLE[name]
-            if not (math.isfinite(lo) and math.isfinite(hi) and a <= lo <= hi <= b):
-                raise OptionError(f"task.randomize.{name}", [lo, hi], f"[low, high] with {a:g} <= low <= high <= {b:g}")
+            if allowed := randomize_mistake(name, lo, hi):
+                raise OptionError(f"task.randomize.{name}", [lo, hi], allowed)
         lo, hi = self.iii_overhang_m
         if not (0.0 <= lo <= hi <= 0.05):
             raise OptionError("iii_overhang_m", list(self.iii_overhang_m), "[low, high], 0 <= low <= high <= 0.05 m")
