@@ -283,7 +283,16 @@ def _bits(outcomes: list[bool]) -> str:
     return "".join("1" if o else "0" for o in outcomes)
 
 
-PAIRED_KEYS = ("policy", "episodes", "seed", "task")  # what two panel runs must share to be paired episode by episode
+PAIRED_KEYS = ("episodes", "seed", "task")  # what two panel runs share to pair episode by episode (and the policy)
+
+
+def _check_same_policy(first: dict[str, Any], run: dict[str, Any], first_name: str, name: str, why: str) -> None:
+    """The same policy: the same weights where both runs name theirs (a copy of a policy at another
+    path is that policy), else the same path (runs from before the digest was written)."""
+    digest = "policy_weights_sha256"
+    key = digest if first.get(digest) and run.get(digest) else "policy"
+    if run.get(key) != first.get(key):
+        raise OptionError(f"{name}: {key}", run.get(key), f"the same as {first_name}'s ({first.get(key)!r}): {why}")
 
 
 def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_name: str = "B") -> dict[str, Any]:
@@ -293,10 +302,11 @@ def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_na
 
     The runs' zero-shot outcomes must agree episode by episode: that is what shows the episodes
     are the same ones, so a policy or panel that changed between the runs is refused."""
+    why = "only runs on the same episodes pair"
     for key in PAIRED_KEYS:
         if a.get(key) != b.get(key):
-            raise OptionError(f"{b_name}: {key}", b.get(key), f"the same as {a_name}'s ({a.get(key)!r}): "
-                              "only runs on the same episodes pair")
+            raise OptionError(f"{b_name}: {key}", b.get(key), f"the same as {a_name}'s ({a.get(key)!r}): {why}")
+    _check_same_policy(a, b, a_name, b_name, why)
     designs = {}
     for name, run in ((a_name, a), (b_name, b)):
         rows = run.get("designs") or []
@@ -329,7 +339,7 @@ def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_na
                        "episodes": mean["episodes"]}}
 
 
-DRAW_KEYS = ("policy", "episodes", "task")  # what several draws of one fine-tune share; their seeds must differ
+DRAW_KEYS = ("episodes", "task")  # what several draws of one fine-tune share, and the policy; their seeds must differ
 
 
 def pool_draws(runs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
@@ -350,6 +360,7 @@ def pool_draws(runs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
             if run.get(key) != first.get(key):
                 raise OptionError(f"{name}: {key}", run.get(key), f"the same as {names[0]}'s ({first.get(key)!r}): "
                                   "draws of one fine-tune")
+        _check_same_policy(first, run, names[0], name, "draws of one fine-tune")
         if digest := run.get("policy_weights_sha256"):  # runs from before it was written: unchecked
             weights = weights or digest
             if digest != weights:

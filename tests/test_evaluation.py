@@ -374,6 +374,15 @@ def test_bench_compare_pairs_two_panel_runs_per_episode_and_refuses_runs_on_othe
                         ("list", "'designs' list")):
         res = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files[name])])
         assert res.exit_code == 2 and field in res.output and "Traceback" not in res.output, res.output
+    # where both runs name their weights, those are the policy: a copy at another path pairs, other weights do not
+    for name, run in {"a_x": {**a, "policy_weights_sha256": "x"}, "b_y": {**b, "policy_weights_sha256": "y"},
+                      "b_copy": {**b, "policy": "copy/of/base", "policy_weights_sha256": "x"}}.items():
+        files[name] = tmp_path / f"{name}.json"
+        files[name].write_text(json.dumps(run))
+    res = CliRunner().invoke(main, ["bench", "compare", str(files["a_x"]), str(files["b_copy"]), "--json"])
+    assert res.exit_code == 0 and json.loads(res.output)["pooled"]["difference"] == pytest.approx(0.25), res.output
+    res = CliRunner().invoke(main, ["bench", "compare", str(files["a_x"]), str(files["b_y"])])
+    assert res.exit_code == 2 and "b_y.json: policy_weights_sha256" in res.output, res.output
 
 
 def _draw(seed: int, ft_seed: int, diffs: list[float], kl: float = 0.01, **extra) -> dict:
@@ -400,6 +409,8 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
             "kl": _draw(6, 6, [0.0, 0.0], kl=0.03), "panel": _draw(7, 7, [0.0]),
             "policy_x": _draw(8, 8, [0.0, 0.0], policy_weights_sha256="x"),
             "policy_y": _draw(9, 9, [0.0, 0.0], policy_weights_sha256="y"),
+            "copy_x": _draw(12, 12, [0.0, 0.02], policy="copy/of/base", policy_weights_sha256="x"),
+            "path": _draw(13, 13, [0.0, 0.0], policy="another/policy"),
             "no_difference": {**_draw(10, 10, [0.0, 0.0]), "designs": [{"design": "d0"}, {"design": "d1"}]},
             "no_seed": {k: v for k, v in _draw(11, 11, [0.0, 0.0]).items() if k != "seed"}}
     files = {}
@@ -421,10 +432,14 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
     assert out["draws"][2]["mean_ci95"] == panel_mean(runs["c"]["designs"])["ci95"]
     text = CliRunner().invoke(main, ["bench", "draws", *(str(files[k]) for k in "abc")]).output
     assert "panel mean over 3 draws +2.0%" in text and "(t, 2 df)" in text
+    # the same weights at another path are the same policy; without digests the path decides
+    res = CliRunner().invoke(main, ["bench", "draws", str(files["policy_x"]), str(files["copy_x"]), "--json"])
+    assert res.exit_code == 0 and json.loads(res.output)["mean"]["mean"] == pytest.approx(0.005), res.output
     for names, field in ((["a", "b", "same_seed"], "same_seed.json: seed"),
                          (["a", "b", "same_ft_seed"], "same_ft_seed.json: finetune.seed"),
                          (["a", "kl"], "kl.json: finetune.max_kl"), (["a", "panel"], "panel.json: designs"),
                          (["policy_x", "a", "policy_y"], "policy_y.json: policy_weights_sha256"),
+                         (["a", "path"], "path.json: policy"),
                          (["a", "no_difference"], "designs.d0.difference"), (["a", "no_seed"], "no_seed.json: seed"),
                          (["a"], "'runs' = 1")):
         res = CliRunner().invoke(main, ["bench", "draws", *(str(files[k]) for k in names)])
