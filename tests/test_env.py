@@ -363,5 +363,5 @@ def test_randomized_physics_is_drawn_per_episode_and_applied() -> None:
         frictions.add(round(float(env.model.geom_friction[env.ix.floor, 0]), 6))
         assert 0.5 <= env.physics["floor_friction"] <= 0.9 and env.model.geom_solref[0, 0] == 0.004
     assert len(frictions) == 5  # a new draw every episode, from the nominal model each time
-    with pytest.raises(OptionError, match="task.randomize.gravity"):
+    with pytest.raises(OptionError, match=r"^'randomize\.gravity' = \[1\.0, 2\.0\]"):
         EnvConfig(randomize=(("gravity", 1.0, 2.0),))

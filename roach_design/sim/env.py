@@ -168,7 +168,7 @@ class EnvConfig:
     def __post_init__(self) -> None:
         for name, lo, hi in self.randomize:
             if allowed := randomize_mistake(name, lo, hi):
-                raise OptionError(f"task.randomize.{name}", [lo, hi], allowed)
+                raise OptionError(f"randomize.{name}", [lo, hi], allowed)
         lo, hi = self.iii_overhang_m
         if not (0.0 <= lo <= hi <= 0.05):
             raise OptionError("iii_overhang_m", list(self.iii_overhang_m), "[low, high], 0 <= low <= high <= 0.05 m")
