@@ -411,6 +411,7 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
             "policy_y": _draw(9, 9, [0.0, 0.0], policy_weights_sha256="y"),
             "copy_x": _draw(12, 12, [0.0, 0.02], policy="copy/of/base", policy_weights_sha256="x"),
             "path": _draw(13, 13, [0.0, 0.0], policy="another/policy"),
+            **{f"flat_{i}": _draw(14 + i, 14 + i, [0.1, 0.0]) for i in range(3)},
             "no_difference": {**_draw(10, 10, [0.0, 0.0]), "designs": [{"design": "d0"}, {"design": "d1"}]},
             "no_seed": {k: v for k, v in _draw(11, 11, [0.0, 0.0]).items() if k != "seed"}}
     files = {}
@@ -435,6 +436,14 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
     # the same weights at another path are the same policy; without digests the path decides
     res = CliRunner().invoke(main, ["bench", "draws", str(files["policy_x"]), str(files["copy_x"]), "--json"])
     assert res.exit_code == 0 and json.loads(res.output)["mean"]["mean"] == pytest.approx(0.005), res.output
+    # draws that agree exactly on a non-zero difference show no spread, not certainty: no interval, no p
+    # (three 0.1s average to 0.1 less an ulp in floats: a t test would give p ~ 1e-16)
+    flat = [str(files[f"flat_{i}"]) for i in range(3)]
+    out = json.loads(CliRunner().invoke(main, ["bench", "draws", *flat, "--json"]).output)
+    assert out["designs"][0]["ci95"] is None and out["designs"][0]["p"] is None and out["mean"]["ci95"] is None
+    assert out["designs"][1]["ci95"] == [0.0, 0.0] and out["designs"][1]["p"] == 1.0  # all exactly 0: no difference
+    text = CliRunner().invoke(main, ["bench", "draws", *flat]).output
+    assert "no spread: none" in text and "[no spread: none] (t, 2 df);" in text, text
     for names, field in ((["a", "b", "same_seed"], "same_seed.json: seed"),
                          (["a", "b", "same_ft_seed"], "same_ft_seed.json: finetune.seed"),
                          (["a", "kl"], "kl.json: finetune.max_kl"), (["a", "panel"], "panel.json: designs"),

@@ -231,13 +231,16 @@ def bench_draws_cmd(paths: tuple[str, ...], as_json: bool) -> None:
     for d in res["draws"]:
         within = f"[{d['mean_ci95'][0]:+.1%}, {d['mean_ci95'][1]:+.1%}]" if d["mean_ci95"] else "(no outcomes)"
         click.echo(f"{d['run']:<60} {d['seed']:>4} {d['finetune_seed']:>7} {d['mean_difference']:+10.1%}  {within}")
+    def t_ci(r: dict, sep: str = " to ") -> str:  # None: draws that agree exactly, whose spread gives none
+        return "no spread: none" if r["ci95"] is None else f"{r['ci95'][0]:+.1%}{sep}{r['ci95'][1]:+.1%}"
+
     click.echo(f"{'design':<22} {'mean over draws':>15}  {'t 95% CI':<19} {'sd between draws':>16}")
     for r in res["designs"] + [{"design": "panel mean", **res["mean"]}]:
-        click.echo(f"{r['design']:<22} {r['mean']:+15.1%}  {r['ci95'][0]:+.1%} to {r['ci95'][1]:+.1%}  "
-                   f"{r['sd']:16.1%}")
+        click.echo(f"{r['design']:<22} {r['mean']:+15.1%}  {t_ci(r):<18} {r['sd']:16.1%}")
     m = res["mean"]
-    click.echo(f"panel mean over {m['draws']} draws {m['mean']:+.1%} [{m['ci95'][0]:+.1%}, {m['ci95'][1]:+.1%}] "
-               f"(t, {m['draws'] - 1} df), p {m['p']:.2g}; between-draw sd {m['sd']:.1%} (target >= +5 points)")
+    p = "" if m["p"] is None else f", p {m['p']:.2g}"
+    click.echo(f"panel mean over {m['draws']} draws {m['mean']:+.1%} [{t_ci(m, ', ')}] "
+               f"(t, {m['draws'] - 1} df){p}; between-draw sd {m['sd']:.1%} (target >= +5 points)")
 
 
 @bench.command("scale")

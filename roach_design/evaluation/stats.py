@@ -63,7 +63,7 @@ def paired_difference(a: list[bool], b: list[bool], z: float = 1.959964) -> dict
             "a_only": n10, "b_only": n01, "episodes": n}
 
 
-def mean_over_draws(values: list[float]) -> dict[str, float | int | list[float]]:
+def mean_over_draws(values: list[float]) -> dict[str, float | int | list[float] | None]:
     """The mean of independent repetitions with Student's t 95% interval over them, and the two-sided
     p that the mean is 0. Each repetition is a whole draw (its own seeds for everything that is
     random), so their spread holds every source of noise the draws vary: an interval inside one
@@ -76,8 +76,13 @@ def mean_over_draws(values: list[float]) -> dict[str, float | int | list[float]]
     mean = math.fsum(values) / k
     sd = math.sqrt(math.fsum((v - mean) ** 2 for v in values) / (k - 1))
     se = sd / math.sqrt(k)
+    if min(values) == max(values) != 0:  # not se == 0: the mean of equal floats may miss them by an ulp
+        # draws that agree exactly (a few episodes of a rare outcome in each) show no spread, not
+        # certainty: the t interval is undefined, and reading it as a zero-width one would call
+        # one episode a draw a result
+        return {"mean": mean, "ci95": None, "sd": sd, "p": None, "draws": k}
     half = float(t.ppf(0.975, k - 1)) * se
-    p = float(2 * t.sf(abs(mean) / se, k - 1)) if se > 0 else float(mean == 0)
+    p = float(2 * t.sf(abs(mean) / se, k - 1)) if se > 0 else 1.0  # every draw exactly 0
     return {"mean": mean, "ci95": [mean - half, mean + half], "sd": sd, "p": p, "draws": k}
 
 
