@@ -334,6 +334,13 @@ def test_evaluate_command_is_deterministic_and_writes_its_files(tmp_path) -> Non
         outs.append(json.loads(res.stdout))
         assert (out / "episodes.parquet").exists() and (out / "summary.json").exists()
     assert outs[0] == outs[1]
+    # the text shows what the JSON holds, Table 4.1's transitions included
+    text = subprocess.run([sys.executable, "-m", "roach_design.cli", "evaluate", "--controller", "scripted",
+                           "--scenario", "III", "--episodes", "4", "--seed", "7", "--workers", "0"],
+                          capture_output=True, text=True, check=True, cwd=tmp_path).stdout
+    assert outs[0]["transitions"] and f"success {outs[0]['success_rate']:.1%}" in text
+    for tr in outs[0]["transitions"]:
+        assert f"{tr['from']} -> {tr['to']}" in text and f"{tr['probability']:.3f} [{tr['ci95'][0]:.2f}" in text, text
     import pandas as pd
 
     df = pd.read_parquet(tmp_path / "run0" / "episodes.parquet")

@@ -80,6 +80,12 @@ def evaluate_cmd(ctx, policy_dir, controller, design_path, scenario, obstacle, s
     t = s["time_to_success_s"]
     if t["count"]:
         click.echo(f"  time to success {t['mean']:.1f} s (sd {t['std'] or 0:.1f} s, {t['count']} episodes)")
+    if s["transitions"]:  # Table 4.1's entries: each way out of a state, over the exits the episodes make
+        click.echo("  transitions (of the exits from each state; an episode may leave one more than once):")
+        for tr in s["transitions"]:
+            lo, hi = tr["ci95"]
+            click.echo(f"    {tr['from'] + ' -> ' + tr['to']:<24} {tr['probability']:.3f} [{lo:.2f}, {hi:.2f}]"
+                       f"  ({tr['count']} exit{'' if tr['count'] == 1 else 's'})")
 
 
 def _batch_options(f):
