@@ -305,5 +305,7 @@ def test_a_stage_draws_physics_per_episode_as_a_study_does(tmp_path) -> None:
                  '[[stage]]\nname = "b"\nrandomize = {shell_friction = [0.2, "0.4"]}\n')
     with pytest.raises(SpecError) as err:
         load_curriculum(f)
-    assert [e.path for e in err.value.errors()] == ["stage[0].randomize.gravity", "stage[1].randomize.shell_friction"]
+    # every entry's mistake, not only each table's first
+    assert [e.path for e in err.value.errors()] == ["stage[0].randomize.gravity", "stage[0].randomize.shell_friction",
+                                                    "stage[1].randomize.shell_friction"]
     assert "floor_friction" in str(err.value.errors()[0])

@@ -31,7 +31,7 @@ from mjcf_builder.physics import SHELL_PRIORITY, TIMESTEP_S
 from mjcf_builder.runtime import BACK, FRONT, SceneIndex, has_warning, quat_to_euler
 from mjcf_builder.scene import compile_model
 from roach_design.core.design import MAGNET_PROUD_M, Design
-from roach_design.core.errors import OptionError, SpecError
+from roach_design.core.errors import OptionError, SpecError, collected, raise_all
 from roach_design.core.seeding import ENV_STREAM, stream_rng
 from roach_design.core.task import PAPER_BACK_START_XY_M
 from roach_design.sim.design_space import design_features
@@ -99,19 +99,24 @@ def randomize_table(where: str, v: Any) -> tuple[tuple[str, float, float], ...]:
     study spec's ``[task.randomize]`` and a curriculum stage's ``randomize`` read alike."""
     if not isinstance(v, dict):
         raise SpecError(where, v, f"a table of name = [low, high]; names: {', '.join(RANDOMIZABLE)}")
-    out = []
-    for name, rng in v.items():
-        w = f"{where}.{name}"
-        if allowed := randomize_mistake(name):  # the name first: its range means nothing without it
-            raise SpecError(w, rng, allowed)
-        if not isinstance(rng, list) or len(rng) != 2 or not all(
-                isinstance(x, int | float) and not isinstance(x, bool) for x in rng):
-            raise SpecError(w, rng, "two numbers: " + str(randomize_mistake(name, math.nan, math.nan)))
-        lo, hi = float(rng[0]), float(rng[1])
-        if allowed := randomize_mistake(name, lo, hi):
-            raise SpecError(w, rng, allowed)
-        out.append((name, lo, hi))
+    out, errors = [], []
+    for name, rng in v.items():  # every entry's mistake at once, as the rest of a file's are
+        with collected(errors):
+            out.append(_randomize_entry(f"{where}.{name}", name, rng))
+    raise_all(errors)
     return tuple(out)
+
+
+def _randomize_entry(w: str, name: str, rng: Any) -> tuple[str, float, float]:
+    if allowed := randomize_mistake(name):  # the name first: its range means nothing without it
+        raise SpecError(w, rng, allowed)
+    if not isinstance(rng, list) or len(rng) != 2 or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) for x in rng):
+        raise SpecError(w, rng, "two numbers: " + str(randomize_mistake(name, math.nan, math.nan)))
+    lo, hi = float(rng[0]), float(rng[1])
+    if allowed := randomize_mistake(name, lo, hi):
+        raise SpecError(w, rng, allowed)
+    return name, lo, hi
 
 
 def randomize_mistake(name: str, lo: float | None = None, hi: float | None = None) -> str | None:
