@@ -29,14 +29,16 @@ def _ci(d: dict, key: str = "ci95") -> str:
     return f"[{100 * lo:+.1f}, {100 * hi:+.1f}]"
 
 
-def compare(path_a: str, path_b: str) -> dict[str, float]:
-    """One draw's table; returns its panel differences (B minus A zero-shot and fine-tuned, B's own gain)."""
-    a, b = (json.loads(Path(p).read_text()) for p in (path_a, path_b))
+def check(path_b: str, a: dict, b: dict) -> None:
     if differ := [k for k in SAME if a.get(k) != b.get(k)]:
         raise SystemExit(f"{path_b}: the runs differ in {', '.join(differ)}: not the same episodes")
+    if (da := [r["design"] for r in a["designs"]]) != (db := [r["design"] for r in b["designs"]]):
+        raise SystemExit(f"{path_b}: different panels: {da} against {db}")
+
+
+def compare(a: dict, b: dict) -> dict:
+    """One draw's table; returns its seed, zero-shot rows and panel differences (fine-tuned, own gains)."""
     rows_a, rows_b = ({r["design"]: r for r in run["designs"]} for run in (a, b))
-    if list(rows_a) != list(rows_b):
-        raise SystemExit(f"different panels: {list(rows_a)} against {list(rows_b)}")
     print(f"B {b['policy']} minus A {a['policy']}, {a['episodes']} episodes a design, seed {a['seed']}")
     print("| design | A zero-shot | B zero-shot | B minus A zero-shot [95% CI], p | A fine-tuned | B fine-tuned "
           "| B minus A fine-tuned [95% CI], p |")
@@ -57,26 +59,32 @@ def compare(path_a: str, path_b: str) -> dict[str, float]:
     for run, label in ((a, "A"), (b, "B")):
         print(f"{label}'s fine-tuned minus its zero-shot: {100 * run['mean_difference']:+.1f} "
               f"{_ci(run, 'mean_ci95')}, p = {run['mean_mcnemar_p']:.2g}")
-    return {"rows": pooled[KEYS[0]], "B minus A, fine-tuned": means[KEYS[1]]["difference"],
-            "B's own gain": b["mean_difference"], "A's own gain": a["mean_difference"]}
+    return {"rows": pooled[KEYS[0]], "diffs": {
+        "B minus A, fine-tuned": means[KEYS[1]]["difference"],
+        "B's own gain": b["mean_difference"], "A's own gain": a["mean_difference"]}}
 
 
 def main(paths: list[str]) -> None:
-    draws = [compare(paths[i], paths[i + 1]) for i in range(0, len(paths), 2)]
-    seeds = [json.loads(Path(p).read_text())["seed"] for p in paths[::2]]
-    if len(set(seeds)) != len(seeds):
+    runs = [json.loads(Path(p).read_text()) for p in paths]
+    pairs = list(zip(runs[::2], runs[1::2], strict=True))
+    for path_b, (a, b) in zip(paths[1::2], pairs, strict=True):
+        check(path_b, a, b)
+    seeds = [a["seed"] for a, _ in pairs]
+    if len(set(seeds)) != len(seeds):  # refused before any number, as bench draws refuses them
         raise SystemExit(f"episode seeds {seeds}: draws that share a seed are not independent")
+    draws = [compare(a, b) for a, b in pairs]
     if len(draws) > 1:
         # zero-shot has no seed but the episodes', so its draws pool as one paired test over all their episodes;
         # a fine-tune is also a draw of its seed, so those differences are averaged over draws (t)
-        m = panel_mean([r for d in draws for r in d.pop("rows")], "b", "a")
+        m = panel_mean([r for d in draws for r in d["rows"]], "b", "a")
         print(f"\nover {len(draws)} draws (episode seeds {seeds}):\n  B minus A, zero-shot, paired over all "
               f"{m['episodes']} episodes: {100 * m['difference']:+.1f} {_ci(m)}, McNemar p = {m['mcnemar_p']:.2g}")
-        for what in draws[0]:
-            t = mean_over_draws([d[what] for d in draws])
+        for what in draws[0]["diffs"]:
+            values = [d["diffs"][what] for d in draws]
+            t = mean_over_draws(values)
             p = "none" if t["p"] is None else f"{t['p']:.2g}"
             print(f"  {what}, t over draws ({len(draws) - 1} df): {100 * t['mean']:+.1f} {_ci(t)}, p = {p} "
-                  f"(draws {', '.join(f'{100 * d[what]:+.1f}' for d in draws)})")
+                  f"(draws {', '.join(f'{100 * v:+.1f}' for v in values)})")
 
 
 if __name__ == "__main__":

@@ -231,6 +231,7 @@ def bench_draws_cmd(paths: tuple[str, ...], as_json: bool) -> None:
     for d in res["draws"]:
         within = f"[{d['mean_ci95'][0]:+.1%}, {d['mean_ci95'][1]:+.1%}]" if d["mean_ci95"] else "(no outcomes)"
         click.echo(f"{d['run']:<60} {d['seed']:>4} {d['finetune_seed']:>7} {d['mean_difference']:+10.1%}  {within}")
+
     def t_ci(r: dict, sep: str = " to ") -> str:  # None: draws that agree exactly, whose spread gives none
         return "no spread: none" if r["ci95"] is None else f"{r['ci95'][0]:+.1%}{sep}{r['ci95'][1]:+.1%}"
 

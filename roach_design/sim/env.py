@@ -112,7 +112,7 @@ def _randomize_entry(w: str, name: str, rng: Any) -> tuple[str, float, float]:
         raise SpecError(w, rng, allowed)
     if not isinstance(rng, list) or len(rng) != 2 or not all(
             isinstance(x, int | float) and not isinstance(x, bool) for x in rng):
-        raise SpecError(w, rng, "two numbers: " + str(randomize_mistake(name, math.nan, math.nan)))
+        raise SpecError(w, rng, "two numbers: " + _allowed_range(name))
     lo, hi = float(rng[0]), float(rng[1])
     if allowed := randomize_mistake(name, lo, hi):
         raise SpecError(w, rng, allowed)
@@ -127,9 +127,12 @@ def randomize_mistake(name: str, lo: float | None = None, hi: float | None = Non
     if lo is None or hi is None:
         return None
     a, b = RANDOMIZABLE[name]
-    if not (math.isfinite(lo) and math.isfinite(hi) and a <= lo <= hi <= b):
-        return f"[low, high] with {a:g} <= low <= high <= {b:g}"
-    return None
+    return None if math.isfinite(lo) and math.isfinite(hi) and a <= lo <= hi <= b else _allowed_range(name)
+
+
+def _allowed_range(name: str) -> str:
+    a, b = RANDOMIZABLE[name]
+    return f"[low, high] with {a:g} <= low <= high <= {b:g}"
 
 
 @dataclass(frozen=True)
