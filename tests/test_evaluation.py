@@ -418,6 +418,9 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
     for name, run in runs.items():
         files[name] = tmp_path / f"{name}.json"
         files[name].write_text(json.dumps(run))
+    files["not_json"], files["a_list"] = tmp_path / "not_json.json", tmp_path / "a_list.json"
+    files["not_json"].write_text("seed = 1\n")
+    files["a_list"].write_text("[1, 2]")
     res = CliRunner().invoke(main, ["bench", "draws", *(str(files[k]) for k in "abc"), "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.output)
@@ -450,6 +453,11 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
                          (["policy_x", "a", "policy_y"], "policy_y.json: policy_weights_sha256"),
                          (["a", "path"], "path.json: policy"),
                          (["a", "no_difference"], "designs.d0.difference"), (["a", "no_seed"], "no_seed.json: seed"),
-                         (["a"], "'runs' = 1")):
+                         (["a"], "'runs' = 1"),
+                         # the argument, the file as its value, and the reader's own words (as '--spec' reports)
+                         (["a", "not_json"], f"'RUN.json' = '{files['not_json']}' is not allowed: the JSON "
+                                             "'bench finetune --json' prints (Expecting value"),
+                         (["a_list", "a"], f"'RUN.json' = '{files['a_list']}' is not allowed: the JSON object"),
+                         ):
         res = CliRunner().invoke(main, ["bench", "draws", *(str(files[k]) for k in names)])
         assert res.exit_code == 2 and field in res.output and "Traceback" not in res.output, res.output

@@ -174,18 +174,19 @@ def bench_finetune_cmd(ctx, panel, policy_dir, episodes, seed, finetune_seed, ma
                f"(target <= 60 s)")
 
 
-def _read_runs(paths: list[str]) -> list[dict]:
-    """Files 'bench finetune --json' wrote, each checked for the shape its readers rely on."""
+def _read_runs(paths: list[str], where: str) -> list[dict]:
+    """Files 'bench finetune --json' wrote, each checked for the shape its readers rely on;
+    ``where`` names the argument, the file is the value (as '--spec' reports a bad file)."""
     runs = []
     for path in paths:
         try:
             run = json.loads(Path(path).read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise OptionError(path, str(exc), "the JSON 'bench finetune --json' prints") from exc
+            raise OptionError(where, path, f"the JSON 'bench finetune --json' prints ({exc})") from exc
         shaped = isinstance(run, dict) and isinstance(run.get("designs"), list)
         if not (shaped and isinstance(run.get("finetune"), dict)):
-            raise OptionError(path, type(run).__name__, "the JSON object 'bench finetune --json' prints, "
-                              "with its 'designs' list and 'finetune' task")
+            raise OptionError(where, path, "the JSON object 'bench finetune --json' prints, with its "
+                              f"'designs' list and 'finetune' task (this file holds a {type(run).__name__})")
         runs.append(run)
     return runs
 
@@ -196,7 +197,7 @@ def _read_runs(paths: list[str]) -> list[dict]:
 @click.option("--json", "as_json", is_flag=True)
 def bench_compare_cmd(a_path: str, b_path: str, as_json: bool) -> None:
     """Two 'bench finetune --json' runs on the same episodes, paired: B's fine-tuned minus A's."""
-    res = compare_panels(*_read_runs([a_path, b_path]), a_name=a_path, b_name=b_path)
+    res = compare_panels(*_read_runs([a_path], "A.json"), *_read_runs([b_path], "B.json"), a_name=a_path, b_name=b_path)
     if as_json:
         click.echo(json.dumps(res))
         return
@@ -220,7 +221,7 @@ def bench_draws_cmd(paths: tuple[str, ...], as_json: bool) -> None:
     """Several 'bench finetune --json' runs of one fine-tune, each with its own --seed and --finetune-seed:
     the panel mean over the draws with a t interval, which holds the fine-tune seed's spread as well
     as the episodes' (one run's interval holds its episodes only)."""
-    res = pool_draws(_read_runs(list(paths)), list(paths))
+    res = pool_draws(_read_runs(list(paths), "RUN.json"), list(paths))
     if as_json:
         click.echo(json.dumps(res))
         return
