@@ -49,6 +49,8 @@ def test_flat_dict_and_toml_round_trip(tmp_path) -> None:
         ("arena.walls", "yes", "true or false"),
         ("robot.mass_kg", "heavy", "a number"),
         ("robot.wings", 2, "unknown field"),
+        ("wings", 2, "a section of a design file ([robot], [magnets], [tether], [arena]) or a 'section.field' key"),
+        ("design", [{"name": "default"}], "[[design]] tables make a panel file, read by 'bench finetune --panel'"),
     ],
 )
 def test_bad_values_are_refused_with_field_value_and_range(path, value, fragment) -> None:

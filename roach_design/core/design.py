@@ -163,7 +163,8 @@ class Design:
         """Build from flat ``section.field`` keys (or nested tables); unknown keys are refused."""
         flat, errors = flatten(flat)
         known = f"unknown field; known fields: {', '.join(FIELD_PATHS)}"
-        errors += [DesignError(k, flat[k], known if i == 0 else "unknown field (known: as above)")
+        errors += [DesignError(k, flat[k], _unknown_key(k, flat[k]) or
+                               (known if i == 0 else "unknown field (known: as above)"))
                    for i, k in enumerate(sorted(set(flat) - set(FIELD_PATHS)))]
         values = (base or Design()).to_dict() | flat
         sections = {}
@@ -203,6 +204,16 @@ class Design:
         """Short stable hash of every value, for Parquet rows and artifact names."""
         blob = json.dumps(self.to_dict(), sort_keys=True, default=float).encode()
         return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def _unknown_key(key: str, value: Any) -> str | None:
+    """What a top-level key that is no section is most likely: a whole panel or spec given as a design."""
+    if "." in key:
+        return None
+    sections = ", ".join(f"[{name}]" for name in SECTIONS)
+    panel = key == "design" and isinstance(value, list)
+    return (f"a section of a design file ({sections}) or a 'section.field' key"
+            + ("; [[design]] tables make a panel file, read by 'bench finetune --panel'" if panel else ""))
 
 
 def read_text(path: str | Path, option: str, error: type[UserError] = OptionError) -> str:
