@@ -368,6 +368,17 @@ def test_bench_compare_pairs_two_panel_runs_per_episode_and_refuses_runs_on_othe
     assert out["pooled"]["difference"] == pytest.approx(0.25)
     text = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files["b"])]).output
     assert "KL 0.01" in text and "KL 0.03" in text and "pooled" in text
+    # what else tells the runs apart is named: another fine-tune field, or a script's change outside it
+    files["b_mix"] = tmp_path / "b_mix.json"
+    files["b_mix"].write_text(json.dumps({**b, "finetune": {**b["finetune"], "scenario": "mix"},
+                                          "experiment": {"gae_lambda": 0.9}}))
+    res = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files["b_mix"])])
+    head = res.output.splitlines()[:2]
+    assert head[0].endswith("(fine-tune seed 1, KL 0.01, 4 x 2000, scenario None)"), res.output
+    assert head[1].endswith("(fine-tune seed 1, KL 0.03, 4 x 2000, scenario mix, gae_lambda 0.9)"), res.output
+    res = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files["b_mix"]), "--json"])
+    out = json.loads(res.output)
+    assert out["b"]["experiment"] == {"gae_lambda": 0.9} and "experiment" not in out["a"]
     files["list"] = tmp_path / "list.json"
     files["list"].write_text("[1, 2]")
     for name, field in (("seed3", "seed"), ("other_zero", "zero_shot_outcomes"), ("old", "fine_tuned_outcomes"),
