@@ -1,0 +1,41 @@
+"""Does a shorter credit horizon help the per-design fine-tune? The panel fine-tuned and scored
+exactly as ``roach-design bench finetune --panel studies/panel.toml --spec SPEC --seed SEED
+--finetune-seed FTSEED --json`` does, with one change: the fine-tune's GAE lambda (the base
+policy's 0.97 otherwise). A trial's batch of 2,500 actions holds 8-10 of the study's 30 s
+episodes, so its advantages are mostly noise; a smaller lambda leans on the critic (fitted on
+the design's own first batch before any step) and cuts that variance, at the critic's bias.
+
+python docs/experiments/finetune_gae.py LAMBDA SEED FTSEED > OUT.json
+roach-design bench compare docs/bench-finetune-panel-study-seedSEED-ftFTSEED.json OUT.json
+
+The output is the bench's JSON with ``experiment`` naming the lambda, so that it pairs with the
+committed run of the same seeds (``bench compare`` checks the episodes, policy and panel).
+"""
+
+import json
+import sys
+from dataclasses import replace
+
+import policies.finetune as finetune
+from roach_design.bench import bench_finetune
+from roach_design.core.machine import machine
+from search.spec import load_spec
+
+SPEC, PANEL = "studies/magnets-and-tether.toml", "studies/panel.toml"
+
+if __name__ == "__main__":
+    lam, seed, ftseed = float(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+    if not 0 < lam <= 1:
+        raise SystemExit(f"LAMBDA = {lam} is not allowed: a number above 0 and at most 1")
+    base_config = finetune.TRPOConfig
+
+    class _Config(base_config):  # the fine-tune's config, its lambda replaced (read in this process only)
+        def __init__(self, **kw):
+            super().__init__(**{**kw, "gae_lambda": lam})
+
+    finetune.TRPOConfig = _Config  # fine_tune builds its TRPOConfig by name from this module
+    spec = load_spec(SPEC)
+    task = replace(spec.finetune_task(), seed=ftseed)
+    res = bench_finetune(PANEL, str(spec.base_policy_dir), 200, seed, task=task, spec=SPEC)
+    print(json.dumps({**res, "experiment": {"gae_lambda": lam, "script": "docs/experiments/finetune_gae.py"},
+                      "machine": machine()}))
