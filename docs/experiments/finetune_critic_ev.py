@@ -2,7 +2,7 @@
 (``studies/magnets-and-tether.toml``: its conditions, drawn physics, batch and KL) of chosen panel
 designs, run for ITERATIONS iterations, printing each iteration's log: the critic's explained
 variance on that batch before its update (1 - Var(return - V) / Var(return), GAE(0.97)
-returns), the batch's success, the surrogate gain and the step's KL.
+returns), the batch's success, the surrogate gain, the step's KL and the batch's paths.
 
 python docs/experiments/finetune_critic_ev.py DESIGN[,DESIGN...] ITERATIONS FTSEED [POLICY]
 
@@ -22,7 +22,7 @@ from roach_design.sim.sampling import Sampler
 from search.spec import load_spec
 
 SPEC, PANEL = "studies/magnets-and-tether.toml", "studies/panel.toml"
-KEYS = ("success_estimate", "explained_variance", "surrogate_gain", "kl", "mean_return")
+KEYS = ("success_estimate", "explained_variance", "surrogate_gain", "kl", "mean_return", "paths")
 
 if __name__ == "__main__":
     names, iterations, ftseed = sys.argv[1].split(","), int(sys.argv[2]), int(sys.argv[3])

@@ -1,9 +1,10 @@
 """Does a shorter credit horizon help the per-design fine-tune? The panel fine-tuned and scored
 exactly as ``roach-design bench finetune --panel studies/panel.toml --spec SPEC --seed SEED
 --finetune-seed FTSEED --json`` does, with one change: the fine-tune's GAE lambda (the base
-policy's 0.97 otherwise). A trial's batch of 2,500 actions holds 8-10 of the study's 30 s
-episodes, so its advantages are mostly noise; a smaller lambda leans on the critic (fitted on
-the design's own first batch before any step) and cuts that variance, at the critic's bias.
+policy's 0.97 otherwise). A trial's batch of 2,500 actions holds 18-36 paths of the study's
+episodes (docs/experiments/finetune_critic_ev.py), so its advantages are mostly noise; a
+smaller lambda leans on the critic (the base checkpoint's, refitted after each step) and cuts
+that variance, at the critic's bias.
 
 python docs/experiments/finetune_gae.py LAMBDA SEED FTSEED > OUT.json
 roach-design bench compare docs/bench-finetune-panel-study-seedSEED-ftFTSEED.json OUT.json
