@@ -72,6 +72,9 @@ def test_a_design_with_several_mistakes_lists_every_one_in_one_run(tmp_path) -> 
     with pytest.raises(DesignError) as two_unknown:  # the known fields are listed once, not per unknown field
         Design.from_dict({"robot.wings": 2, "robot.tail": 1})
     assert str(two_unknown.value).count("robot.body_length_m") == 1 and "robot.wings" in str(two_unknown.value)
+    with pytest.raises(DesignError) as beside_a_key:  # nor lost when a key of no section sorts first
+        Design.from_dict({"arms": 2, "robot.tail": 1})
+    assert str(beside_a_key.value).count("robot.body_length_m") == 1, str(beside_a_key.value)
     again = pickle.loads(pickle.dumps(err.value))  # as a sampling worker hands it back
     assert type(again) is DesignError and [e.path for e in again.errors()] == [e.path for e in err.value.errors()]
     # a body too wide is one mistake, not also every range it tightens (channel, magnet offset)

@@ -162,10 +162,13 @@ class Design:
     def from_dict(cls, flat: dict[str, Any], base: Design | None = None) -> Design:
         """Build from flat ``section.field`` keys (or nested tables); unknown keys are refused."""
         flat, errors = flatten(flat)
-        known = f"unknown field; known fields: {', '.join(FIELD_PATHS)}"
-        errors += [DesignError(k, flat[k], _unknown_key(k, flat[k]) or
-                               (known if i == 0 else "unknown field (known: as above)"))
-                   for i, k in enumerate(sorted(set(flat) - set(FIELD_PATHS)))]
+        listed = False  # the known fields are listed once, with the first unknown field
+        for k in sorted(set(flat) - set(FIELD_PATHS)):
+            if (allowed := _unknown_key(k, flat[k])) is None:
+                allowed = "unknown field (known: as above)" if listed else \
+                    f"unknown field; known fields: {', '.join(FIELD_PATHS)}"
+                listed = True
+            errors.append(DesignError(k, flat[k], allowed))
         values = (base or Design()).to_dict() | flat
         sections = {}
         for name, section_cls in SECTIONS.items():
@@ -207,7 +210,8 @@ class Design:
 
 
 def _unknown_key(key: str, value: Any) -> str | None:
-    """What a top-level key that is no section is most likely: a whole panel or spec given as a design."""
+    """What a top-level key of no section is allowed to be instead; None for a ``section.field`` key.
+    A list of ``[[design]]`` tables is a panel file given where a design belongs."""
     if "." in key:
         return None
     sections = ", ".join(f"[{name}]" for name in SECTIONS)
