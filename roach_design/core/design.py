@@ -162,13 +162,20 @@ class Design:
     def from_dict(cls, flat: dict[str, Any], base: Design | None = None) -> Design:
         """Build from flat ``section.field`` keys (or nested tables); unknown keys are refused."""
         flat, errors = flatten(flat)
-        listed = False  # the known fields are listed once, with the first unknown field
+        unknown: dict[str, Any] = {}  # a table of no section is one mistake (a spec's [budget]), not one a key
         for k in sorted(set(flat) - set(FIELD_PATHS)):
-            if (allowed := _unknown_key(k, flat[k])) is None:
+            head, _, name = k.partition(".")
+            if head in SECTIONS or not name or not isinstance(unknown.setdefault(head, {}), dict):
+                unknown[k] = flat[k]
+            else:
+                unknown[head][name] = flat[k]
+        listed = False  # the known fields are listed once, with the first unknown field
+        for k, v in unknown.items():
+            if (allowed := _unknown_key(k, v)) is None:
                 allowed = "unknown field (known: as above)" if listed else \
                     f"unknown field; known fields: {', '.join(FIELD_PATHS)}"
                 listed = True
-            errors.append(DesignError(k, flat[k], allowed))
+            errors.append(DesignError(k, v, allowed))
         values = (base or Design()).to_dict() | flat
         sections = {}
         for name, section_cls in SECTIONS.items():
