@@ -340,7 +340,9 @@ def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_na
                        "episodes": mean["episodes"]}}
 
 
-DRAW_KEYS = ("episodes", "task")  # what several draws of one fine-tune share, and the policy; their seeds must differ
+# what several draws of one fine-tune share, and the policy; their seeds must differ. A script's
+# ``experiment`` (docs/experiments/finetune_gae.py) changes the fine-tune outside its task fields
+DRAW_KEYS = ("episodes", "task", "experiment")
 
 
 def pool_draws(runs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
