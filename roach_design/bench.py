@@ -332,17 +332,14 @@ def compare_panels(a: dict[str, Any], b: dict[str, Any], a_name: str = "A", b_na
                      "difference": d["difference"], "ci95": d["ci95"], "mcnemar_p": d["mcnemar_p"]})
         pooled.append({"a": ra["fine_tuned_outcomes"], "b": rb["fine_tuned_outcomes"]})
     mean = panel_mean(pooled, "b", "a")
-    return {**{k: {"finetune": run.get("finetune"), "mean_difference": run.get("mean_difference"),
-                   **({"experiment": run["experiment"]} if "experiment" in run else {})}  # a script's change
-               for k, run in (("a", a), ("b", b))},
+    return {"a": {"finetune": a.get("finetune"), "mean_difference": a.get("mean_difference")},
+            "b": {"finetune": b.get("finetune"), "mean_difference": b.get("mean_difference")},
             "episodes": a["episodes"], "seed": a["seed"], "designs": rows,
             "pooled": {"difference": mean["difference"], "ci95": mean["ci95"], "mcnemar_p": mean["mcnemar_p"],
                        "episodes": mean["episodes"]}}
 
 
-# what several draws of one fine-tune share, and the policy; their seeds must differ. A script's
-# ``experiment`` (docs/experiments/finetune_gae.py) changes the fine-tune outside its task fields
-DRAW_KEYS = ("episodes", "task", "experiment")
+DRAW_KEYS = ("episodes", "task")  # what several draws of one fine-tune share, and the policy; their seeds must differ
 
 
 def pool_draws(runs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:

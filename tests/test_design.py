@@ -76,10 +76,10 @@ def test_a_design_with_several_mistakes_lists_every_one_in_one_run(tmp_path) -> 
         Design.from_dict({"arms": 2, "robot.tail": 1})
     assert str(beside_a_key.value).count("robot.body_length_m") == 1, str(beside_a_key.value)
     with pytest.raises(DesignError) as spec_tables:  # a spec given as a design: each table of no section once
-        Design.from_dict({"budget": {"eval_episodes": 12, "finetune_iterations": 1}, "task.scenario": "II",
+        Design.from_dict({"budget": {"eval_episodes": 12, "finetune_iterations": 1}, "task": {"scenario": "II"},
                           "robot.wings": 2})
     assert [(e.path, e.value) for e in spec_tables.value.errors()] == [
-        ("budget", {"eval_episodes": 12, "finetune_iterations": 1}), ("robot.wings", 2), ("task", {"scenario": "II"})]
+        ("budget", {"eval_episodes": 12, "finetune_iterations": 1}), ("task", {"scenario": "II"}), ("robot.wings", 2)]
     assert str(spec_tables.value).count("a section of a design file") == 2
     again = pickle.loads(pickle.dumps(err.value))  # as a sampling worker hands it back
     assert type(again) is DesignError and [e.path for e in again.errors()] == [e.path for e in err.value.errors()]

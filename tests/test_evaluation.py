@@ -368,17 +368,18 @@ def test_bench_compare_pairs_two_panel_runs_per_episode_and_refuses_runs_on_othe
     assert out["pooled"]["difference"] == pytest.approx(0.25)
     text = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files["b"])]).output
     assert "KL 0.01" in text and "KL 0.03" in text and "pooled" in text
-    # what else tells the runs apart is named: another fine-tune field, or a script's change outside it
+    # what else tells the runs apart is named: every other fine-tune field in which they differ, a script's
+    # change included (docs/experiments/finetune_gae.py records its lambda there, as mix starts record theirs)
     files["b_mix"] = tmp_path / "b_mix.json"
-    files["b_mix"].write_text(json.dumps({**b, "finetune": {**b["finetune"], "scenario": "mix"},
-                                          "experiment": {"gae_lambda": 0.9}}))
+    lam = "0.9 (docs/experiments/finetune_gae.py)"
+    files["b_mix"].write_text(json.dumps({**b, "finetune": {**b["finetune"], "scenario": "mix", "gae_lambda": lam}}))
     res = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files["b_mix"])])
     head = res.output.splitlines()[:2]
-    assert head[0].endswith("(fine-tune seed 1, KL 0.01, 4 x 2000, scenario None)"), res.output
-    assert head[1].endswith("(fine-tune seed 1, KL 0.03, 4 x 2000, scenario mix, gae_lambda 0.9)"), res.output
+    assert head[0].endswith("(fine-tune seed 1, KL 0.01, 4 x 2000, gae_lambda None, scenario None)"), res.output
+    assert head[1].endswith(f"(fine-tune seed 1, KL 0.03, 4 x 2000, gae_lambda {lam}, scenario mix)"), res.output
     res = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files["b_mix"]), "--json"])
     out = json.loads(res.output)
-    assert out["b"]["experiment"] == {"gae_lambda": 0.9} and "experiment" not in out["a"]
+    assert out["b"]["finetune"]["gae_lambda"] == lam and "gae_lambda" not in out["a"]["finetune"]
     files["list"] = tmp_path / "list.json"
     files["list"].write_text("[1, 2]")
     for name, field in (("seed3", "seed"), ("other_zero", "zero_shot_outcomes"), ("old", "fine_tuned_outcomes"),
@@ -418,7 +419,7 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
                                                      {"design": "d1", "difference": -0.12, **outcomes}]),
             "same_seed": _draw(2, 5, [0.0, 0.0]), "same_ft_seed": _draw(5, 1, [0.0, 0.0]),
             "kl": _draw(6, 6, [0.0, 0.0], kl=0.03), "panel": _draw(7, 7, [0.0]),
-            "lambda": _draw(17, 17, [0.0, 0.0], experiment={"gae_lambda": 0.9}),
+            "lambda": {**_draw(17, 17, [0.0, 0.0]), "finetune": {**_draw(17, 17, [])["finetune"], "gae_lambda": "0.9"}},
             "policy_x": _draw(8, 8, [0.0, 0.0], policy_weights_sha256="x"),
             "policy_y": _draw(9, 9, [0.0, 0.0], policy_weights_sha256="y"),
             "copy_x": _draw(12, 12, [0.0, 0.02], policy="copy/of/base", policy_weights_sha256="x"),
@@ -462,7 +463,7 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
     for names, field in ((["a", "b", "same_seed"], "same_seed.json: seed"),
                          (["a", "b", "same_ft_seed"], "same_ft_seed.json: finetune.seed"),
                          (["a", "kl"], "kl.json: finetune.max_kl"), (["a", "panel"], "panel.json: designs"),
-                         (["a", "lambda"], "lambda.json: experiment"),
+                         (["a", "lambda"], "lambda.json: finetune.gae_lambda"),
                          (["policy_x", "a", "policy_y"], "policy_y.json: policy_weights_sha256"),
                          (["a", "path"], "path.json: policy"),
                          (["a", "no_difference"], "designs.d0.difference"), (["a", "no_seed"], "no_seed.json: seed"),

@@ -9,8 +9,10 @@ that variance, at the critic's bias.
 python docs/experiments/finetune_gae.py LAMBDA SEED FTSEED > OUT.json
 roach-design bench compare docs/bench-finetune-panel-study-seedSEED-ftFTSEED.json OUT.json
 
-The output is the bench's JSON with ``experiment`` naming the lambda, so that it pairs with the
-committed run of the same seeds (``bench compare`` checks the episodes, policy and panel).
+The output is the bench's JSON with the lambda in its ``finetune`` task (as
+finetune_mix_starts.py records its starts), so that it pairs with the committed run of the same
+seeds (``bench compare`` checks the episodes, policy and panel, and prints the lambda) and is
+never pooled by ``bench draws`` as a draw of the plain fine-tune.
 """
 
 import json
@@ -38,5 +40,5 @@ if __name__ == "__main__":
     spec = load_spec(SPEC)
     task = replace(spec.finetune_task(), seed=ftseed)
     res = bench_finetune(PANEL, str(spec.base_policy_dir), 200, seed, task=task, spec=SPEC)
-    print(json.dumps({**res, "experiment": {"gae_lambda": lam, "script": "docs/experiments/finetune_gae.py"},
-                      "machine": machine()}))
+    res["finetune"]["gae_lambda"] = f"{lam:g} (docs/experiments/finetune_gae.py)"  # as finetune_mix_starts.py
+    print(json.dumps({**res, "machine": machine()}))

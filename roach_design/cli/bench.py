@@ -205,8 +205,8 @@ def bench_compare_cmd(a_path: str, b_path: str, as_json: bool) -> None:
     shown = ("seed", "max_kl", "iterations", "batch_actions")
     differ = [k for k in sorted(set(fa) | set(fb)) if k not in shown and fa.get(k) != fb.get(k)]
     label = {k: ", ".join(["seed {seed}, KL {max_kl:g}, {iterations} x {batch_actions}".format(**res[k]["finetune"]),
-                           *(f"{n} {res[k]['finetune'].get(n)}" for n in differ),  # what else tells them apart
-                           *(f"{n} {v}" for n, v in res[k].get("experiment", {}).items())]) for k in "ab"}
+                           *(f"{n} {res[k]['finetune'].get(n)}" for n in differ)])  # what else tells them apart
+             for k in "ab"}
     click.echo(f"A = {a_path} (fine-tune {label['a']})\nB = {b_path} (fine-tune {label['b']})")
     click.echo(f"{'design':<22} {'A tuned':>8} {'B tuned':>8} {'B - A':>7}  {'paired 95% CI':<17} {'p':>7}")
     for r in res["designs"] + [{"design": "pooled", **res["pooled"]}]:

@@ -161,21 +161,12 @@ class Design:
     @classmethod
     def from_dict(cls, flat: dict[str, Any], base: Design | None = None) -> Design:
         """Build from flat ``section.field`` keys (or nested tables); unknown keys are refused."""
-        flat, errors = flatten(flat)
-        unknown: dict[str, Any] = {}  # a table of no section is one mistake (a spec's [budget]), not one a key
-        for k in sorted(set(flat) - set(FIELD_PATHS)):
-            head, _, name = k.partition(".")
-            if head in SECTIONS or not name or not isinstance(unknown.setdefault(head, {}), dict):
-                unknown[k] = flat[k]
-            else:
-                unknown[head][name] = flat[k]
-        listed = False  # the known fields are listed once, with the first unknown field
-        for k, v in unknown.items():
-            if (allowed := _unknown_key(k, v)) is None:
-                allowed = "unknown field (known: as above)" if listed else \
-                    f"unknown field; known fields: {', '.join(FIELD_PATHS)}"
-                listed = True
-            errors.append(DesignError(k, v, allowed))
+        foreign = {k: v for k, v in flat.items() if k not in SECTIONS and "." not in k}  # one mistake each
+        flat, errors = flatten({k: v for k, v in flat.items() if k not in foreign})
+        errors += [DesignError(k, v, _not_a_section(k, v)) for k, v in sorted(foreign.items())]
+        known = f"unknown field; known fields: {', '.join(FIELD_PATHS)}"
+        errors += [DesignError(k, flat[k], known if i == 0 else "unknown field (known: as above)")
+                   for i, k in enumerate(sorted(set(flat) - set(FIELD_PATHS)))]
         values = (base or Design()).to_dict() | flat
         sections = {}
         for name, section_cls in SECTIONS.items():
@@ -216,11 +207,9 @@ class Design:
         return hashlib.sha256(blob).hexdigest()[:12]
 
 
-def _unknown_key(key: str, value: Any) -> str | None:
-    """What a top-level key of no section is allowed to be instead; None for a ``section.field`` key.
-    A list of ``[[design]]`` tables is a panel file given where a design belongs."""
-    if "." in key:
-        return None
+def _not_a_section(key: str, value: Any) -> str:
+    """What a top-level key of no section (a spec's [budget], ``wings = 2``) may be instead; a list of
+    ``[[design]]`` tables is a panel file given where a design belongs."""
     sections = ", ".join(f"[{name}]" for name in SECTIONS)
     panel = key == "design" and isinstance(value, list)
     return (f"a section of a design file ({sections}) or a 'section.field' key"
