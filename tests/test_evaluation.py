@@ -375,7 +375,8 @@ def test_bench_compare_pairs_two_panel_runs_per_episode_and_refuses_runs_on_othe
     files["b_mix"].write_text(json.dumps({**b, "finetune": {**b["finetune"], "scenario": "mix", "gae_lambda": lam}}))
     res = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files["b_mix"])])
     head = res.output.splitlines()[:2]
-    assert head[0].endswith("(fine-tune seed 1, KL 0.01, 4 x 2000, gae_lambda None, scenario None)"), res.output
+    unset = "gae_lambda not recorded, scenario not recorded"  # fields A's run did not write
+    assert head[0].endswith(f"(fine-tune seed 1, KL 0.01, 4 x 2000, {unset})"), res.output
     assert head[1].endswith(f"(fine-tune seed 1, KL 0.03, 4 x 2000, gae_lambda {lam}, scenario mix)"), res.output
     res = CliRunner().invoke(main, ["bench", "compare", str(files["a"]), str(files["b_mix"]), "--json"])
     out = json.loads(res.output)

@@ -204,8 +204,9 @@ def bench_compare_cmd(a_path: str, b_path: str, as_json: bool) -> None:
     fa, fb = res["a"]["finetune"], res["b"]["finetune"]
     shown = ("seed", "max_kl", "iterations", "batch_actions")
     differ = [k for k in sorted(set(fa) | set(fb)) if k not in shown and fa.get(k) != fb.get(k)]
+    # what else tells them apart; a field a run lacks is one its fine-tune left as it was and did not write
     label = {k: ", ".join(["seed {seed}, KL {max_kl:g}, {iterations} x {batch_actions}".format(**res[k]["finetune"]),
-                           *(f"{n} {res[k]['finetune'].get(n)}" for n in differ)])  # what else tells them apart
+                           *(f"{n} {res[k]['finetune'].get(n, 'not recorded')}" for n in differ)])
              for k in "ab"}
     click.echo(f"A = {a_path} (fine-tune {label['a']})\nB = {b_path} (fine-tune {label['b']})")
     click.echo(f"{'design':<22} {'A tuned':>8} {'B tuned':>8} {'B - A':>7}  {'paired 95% CI':<17} {'p':>7}")
