@@ -29,11 +29,12 @@ class FineTuneTask:
     # succeed in 33-48% against the mean action's ~70%, so a batch would teach from a far
     # worse climber than the one evaluated. The fine-tune starts at most this noisy.
     exploration_std: float = 0.2
-    # The trust region of a fine-tune step (sb3-contrib's default). A 2,000-action batch of
-    # 30 s climbs holds 7-10 lumpy outcomes (a climb, a flip or a stall), so its gradient is
-    # mostly noise: at the base curriculum's 0.05, four steps cost the default design 16
-    # points (32% -> 16%, 200 paired episodes, p = 5e-4); at 0.01 they are inside the noise
-    # on fresh episodes (-0.5 to +11.5 by fine-tune seed; policies/base/README.md).
+    # The trust region of a fine-tune step (sb3-contrib's default). A 2,000-action batch of the
+    # default design's full task holds 20-23 paths, 90-100% of them climbs (the shipped policy,
+    # fine-tune seeds 0 and 1), so the few failures that carry its gradient are mostly noise: at
+    # the base curriculum's 0.05, four steps cost the default design 16 points on the base policy
+    # of commit e5b0284 (32% -> 16%, 200 paired episodes, p = 5e-4); at 0.01 the panel's
+    # fine-tunes stay inside the noise (policies/base/README.md, the fine-tune's summary table).
     max_kl: float = 0.01
     randomize: tuple[tuple[str, float, float], ...] = ()  # physics drawn per episode (EnvConfig.randomize)
 
