@@ -9,7 +9,11 @@ noise as much as along its signal. In a subspace of a few hundred (the mean's ou
 a few (its bias, a per-design trim of the 7 commands) the same outcomes estimate fewer
 directions, at the cost of what those directions can express.
 
-python docs/experiments/finetune_subset.py SUBSET SEED FTSEED > OUT.json     (SUBSET: last | bias)
+python docs/experiments/finetune_subset.py SUBSET SEED FTSEED [KL] > OUT.json     (SUBSET: last | bias)
+
+KL, if given, replaces the spec's trust region: a step of the same KL moves a small subspace
+further along each of its directions, and a bias-only step at the spec's 0.01 shifts the mean
+command by at most sqrt(2 x 0.01) x 0.2 = 0.028 (exploration std 0.2).
 roach-design bench compare docs/bench-finetune-panel-study-seedSEED-ftFTSEED.json OUT.json
 
 The output is the bench's JSON with the subset in its ``finetune`` task (as finetune_gae.py
@@ -40,8 +44,11 @@ def trainable(policy, subset: str) -> list:
 
 if __name__ == "__main__":
     subset, seed, ftseed = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+    kl = float(sys.argv[4]) if len(sys.argv) > 4 else None
     if subset not in SUBSETS:
         raise SystemExit(f"SUBSET = {subset!r} is not allowed: one of {', '.join(SUBSETS)}")
+    if kl is not None and not 0 < kl <= 1:
+        raise SystemExit(f"KL = {kl:g} is not allowed: a number above 0 and at most 1")
     load = finetune.checkpoint.load
 
     def _load(policy_dir):  # every checkpoint this process loads: the zero-shot side never calls update
@@ -54,7 +61,7 @@ if __name__ == "__main__":
 
     finetune.checkpoint.load = _load
     spec = load_spec(SPEC)
-    task = replace(spec.finetune_task(), seed=ftseed)
+    task = replace(spec.finetune_task(), seed=ftseed, **({"max_kl": kl} if kl is not None else {}))
     res = bench_finetune(PANEL, str(spec.base_policy_dir), 200, seed, task=task, spec=SPEC)
     res["finetune"]["trainable"] = f"{SUBSETS[subset]} (docs/experiments/finetune_subset.py {subset})"
     print(json.dumps({**res, "machine": machine()}))
