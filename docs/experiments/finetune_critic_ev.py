@@ -16,12 +16,13 @@ import json
 import sys
 from dataclasses import replace
 
+from spec_panel import PANEL, SPEC  # docs/experiments/spec_panel.py, beside this script
+
 from policies.finetune import fine_tune
 from roach_design.bench import load_panel, panel_conditions
 from roach_design.sim.sampling import Sampler
 from search.spec import load_spec
 
-SPEC, PANEL = "studies/magnets-and-tether.toml", "studies/panel.toml"
 KEYS = ("success_estimate", "explained_variance", "surrogate_gain", "kl", "mean_return", "paths")
 
 if __name__ == "__main__":

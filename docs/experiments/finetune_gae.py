@@ -15,16 +15,11 @@ seeds (``bench compare`` checks the episodes, policy and panel, and prints the l
 never pooled by ``bench draws`` as a draw of the plain fine-tune.
 """
 
-import json
 import sys
-from dataclasses import replace
+
+from spec_panel import run  # docs/experiments/spec_panel.py, beside this script
 
 import policies.finetune as finetune
-from roach_design.bench import bench_finetune
-from roach_design.core.machine import machine
-from search.spec import load_spec
-
-SPEC, PANEL = "studies/magnets-and-tether.toml", "studies/panel.toml"
 
 if __name__ == "__main__":
     lam, seed, ftseed = float(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
@@ -37,8 +32,4 @@ if __name__ == "__main__":
             super().__init__(**{**kw, "gae_lambda": lam})
 
     finetune.TRPOConfig = _Config  # fine_tune builds its TRPOConfig by name from this module
-    spec = load_spec(SPEC)
-    task = replace(spec.finetune_task(), seed=ftseed)
-    res = bench_finetune(PANEL, str(spec.base_policy_dir), 200, seed, task=task, spec=SPEC)
-    res["finetune"]["gae_lambda"] = f"{lam:g} (docs/experiments/finetune_gae.py)"  # as finetune_mix_starts.py
-    print(json.dumps({**res, "machine": machine()}))
+    run(seed, ftseed, "gae_lambda", f"{lam:g} (docs/experiments/finetune_gae.py)")

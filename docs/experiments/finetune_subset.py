@@ -16,21 +16,16 @@ further along each of its directions, and a bias-only step at the spec's 0.01 sh
 command by at most sqrt(2 x 0.01) x 0.2 = 0.028 (exploration std 0.2).
 roach-design bench compare docs/bench-finetune-panel-study-seedSEED-ftFTSEED.json OUT.json
 
-The output is the bench's JSON with the subset in its ``finetune`` task (as finetune_gae.py
-records its lambda), so that it pairs with the committed run of the same seeds and is never
-pooled by ``bench draws`` as a draw of the plain fine-tune.
+The output is the bench's JSON with the subset in its ``finetune`` task as ``trainable``
+(docs/experiments/spec_panel.py).
 """
 
-import json
 import sys
-from dataclasses import replace
+
+from spec_panel import run  # docs/experiments/spec_panel.py, beside this script
 
 import policies.finetune as finetune
-from roach_design.bench import bench_finetune
-from roach_design.core.machine import machine
-from search.spec import load_spec
 
-SPEC, PANEL = "studies/magnets-and-tether.toml", "studies/panel.toml"
 SUBSETS = {  # what TRPO moves; the actor's log std (7) in both, as in the plain fine-tune
     "last": "the mean's output layer (64 x 7 weights, 7 biases) and the log std: 462 of the actor's parameters",
     "bias": "the mean's output bias and the log std: 14 of the actor's parameters",
@@ -47,8 +42,6 @@ if __name__ == "__main__":
     kl = float(sys.argv[4]) if len(sys.argv) > 4 else None
     if subset not in SUBSETS:
         raise SystemExit(f"SUBSET = {subset!r} is not allowed: one of {', '.join(SUBSETS)}")
-    if kl is not None and not 0 < kl <= 1:
-        raise SystemExit(f"KL = {kl:g} is not allowed: a number above 0 and at most 1")
     load = finetune.checkpoint.load
 
     def _load(policy_dir):  # every checkpoint this process loads: the zero-shot side never calls update
@@ -60,8 +53,5 @@ if __name__ == "__main__":
         return algo, meta
 
     finetune.checkpoint.load = _load
-    spec = load_spec(SPEC)
-    task = replace(spec.finetune_task(), seed=ftseed, **({"max_kl": kl} if kl is not None else {}))
-    res = bench_finetune(PANEL, str(spec.base_policy_dir), 200, seed, task=task, spec=SPEC)
-    res["finetune"]["trainable"] = f"{SUBSETS[subset]} (docs/experiments/finetune_subset.py {subset})"
-    print(json.dumps({**res, "machine": machine()}))
+    run(seed, ftseed, "trainable", f"{SUBSETS[subset]} (docs/experiments/finetune_subset.py {subset})",
+        **({"max_kl": kl} if kl is not None else {}))  # FineTuneTask refuses a KL out of its range
