@@ -130,7 +130,7 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
     defaults = data.get("defaults", {})
     if not isinstance(defaults, dict) or not isinstance(data.get("stage", []), list):
         raise_all(errors + [SpecError("--curriculum", str(p), "a [defaults] table and [[stage]] tables")])
-    errors += [SpecError(f"defaults.{k}", defaults[k], f"one of {', '.join(sorted(known - {'name'}))}")
+    errors += [SpecError(f"defaults.{k}", defaults[k], checks.one_of(k, sorted(known - {"name"})))
                for k in sorted(set(defaults) - (known - {"name"}))]
     base = _checked("defaults", {k: v for k, v in defaults.items() if k in known - {"name"}}, errors)
     stages = []
@@ -138,7 +138,7 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
         if not isinstance(own, dict):
             errors.append(SpecError(f"stage[{i}]", own, "a [[stage]] table"))
             continue
-        mistakes: list[UserError] = [SpecError(f"stage[{i}].{k}", own[k], f"one of {', '.join(sorted(known))}")
+        mistakes: list[UserError] = [SpecError(f"stage[{i}].{k}", own[k], checks.one_of(k, sorted(known)))
                                      for k in sorted(set(own) - known)]
         if "name" not in own:
             mistakes.append(SpecError(f"stage[{i}].name", None, "a name for every stage"))

@@ -212,14 +212,14 @@ def _list(where: str, v: Any, item: Any) -> tuple[Any, ...]:
 def _param(path: str, raw: Any) -> Param:
     where = f"space.{path}"
     if path not in FIELD_PATHS:
-        raise SpecError(where, raw, f"a design field; known: {', '.join(FIELD_PATHS)}")
+        raise SpecError(where, raw, f"a design field; {checks.one_of(path, FIELD_PATHS)}")
     f = field_info(path)
     if not isinstance(raw, dict):
         raw = {"value": raw}
     allowed = {"low", "high", "log", "step", "choices", "value"}
     unknown = sorted(set(raw) - allowed)
     if unknown:
-        raise SpecError(f"{where}.{unknown[0]}", raw[unknown[0]], f"one of {', '.join(sorted(allowed))}")
+        raise SpecError(f"{where}.{unknown[0]}", raw[unknown[0]], checks.one_of(unknown[0], sorted(allowed)))
     kinds = [k for k in ("low", "choices", "value") if k in raw]
     if len(kinds) != 1 or ("low" in raw) != ("high" in raw):
         raise SpecError(where, raw, "exactly one of {low, high}, {choices} or {value}")
@@ -328,7 +328,7 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
     for table, keys in _SCHEMA.items():
         for k, v in tables.get(table, {}).items():
             if k not in keys:
-                errors.append(SpecError(f"{table}.{k}", v, f"one of {', '.join(keys)}"))
+                errors.append(SpecError(f"{table}.{k}", v, checks.one_of(k, keys)))
                 continue
             attr, check = keys[k]
             if attr in written:  # two spellings of one setting: neither may silently win

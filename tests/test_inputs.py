@@ -192,6 +192,27 @@ def test_a_curriculum_with_several_mistakes_lists_every_one(tmp_path) -> None:
                                                     "stage[0].max_iterations", "stage[1].name", "stage[2].kind"]
 
 
+def test_a_misspelt_key_is_answered_with_its_likely_fix(tmp_path, base) -> None:
+    """A typo is the usual unknown key: the message names the nearest known one before the long list,
+    and a key like no known one gets the list alone."""
+    cases = {  # file kind, its text, the fix the message must name
+        "design": ("[tether]\nlenght_m = 0.3\n", "did you mean 'tether.length_m'?"),
+        "spec-budget": (SPEC_OK.replace("eval_episodes", "eval_episode"), "did you mean 'eval_episodes'?"),
+        "spec-space": (SPEC_OK.replace('"magnets.cover_m"', '"magnets.covre_m"'), "did you mean 'magnets.cover_m'?"),
+        "curriculum": ('[[stage]]\nname = "a"\nmax_iteration = 3\n', "did you mean 'max_iterations'?"),
+        "far": ("[robot]\nwings = 2\n", None),
+    }
+    for name, (text, fix) in cases.items():
+        f = tmp_path / f"{name}.toml"
+        f.write_text(text.replace("{base}", str(base)).replace("{{", "{").replace("}}", "}"))
+        args = {"design": ["design", "--design"], "spec": ["bench", "trial", "--spec"],
+                "curriculum": ["train", "select", "--out", str(tmp_path / "t"), "--curriculum"],
+                "far": ["design", "--design"]}[name.split("-")[0]]
+        res = CliRunner().invoke(main, [*args, str(f)])
+        assert res.exit_code == 2, (name, res.output)
+        assert (fix in res.output) if fix else ("did you mean" not in res.output), (name, res.output)
+
+
 def test_every_broken_checkpoint_is_refused(tmp_path, base, no_work, monkeypatch) -> None:
     monkeypatch.setenv("ROACH_DESIGN_RUNS", str(tmp_path / "runs"))
     for name, ck in _broken_checkpoints(tmp_path, base).items():

@@ -6,7 +6,9 @@ accepts only the intended type turns a silent misreading into a clear error.
 
 from __future__ import annotations
 
+import difflib
 import math
+from collections.abc import Iterable
 from typing import Any
 
 from roach_design.core.errors import SpecError, UserError
@@ -43,3 +45,16 @@ def boolean(where: str, v: Any, error: type[UserError] = SpecError) -> bool:
     if not isinstance(v, bool):
         raise error(where, v, "true or false (without quotes)")
     return v
+
+
+def close_to(key: str, known: Iterable[str]) -> str:
+    """A misspelt key's likely fix ("did you mean 'tether.length_m'? "), or nothing: the list of every
+    allowed key that follows it is long, and a typo is the usual reason a key is unknown."""
+    match = difflib.get_close_matches(key, list(known), n=1, cutoff=0.75)
+    return f"did you mean {match[0]!r}? " if match else ""
+
+
+def one_of(key: str, known: Iterable[str]) -> str:
+    """What an unknown key may be instead, its likely fix first: "did you mean 'x'? one of a, b, x"."""
+    known = list(known)
+    return f"{close_to(key, known)}one of {', '.join(known)}"

@@ -21,6 +21,7 @@ from typing import Any, Literal
 
 import tomli_w
 
+from roach_design.core.checks import close_to
 from roach_design.core.errors import DesignError, OptionError, UserError, collected, raise_all
 from roach_design.core.materials import ALNICO_DENSITY_KG_M3, GRADES, MAGNET_SHAPES, NDFEB_DENSITY_KG_M3
 
@@ -164,8 +165,8 @@ class Design:
         foreign = {k: v for k, v in flat.items() if k not in SECTIONS and "." not in k}  # one mistake each
         flat, errors = flatten({k: v for k, v in flat.items() if k not in foreign})
         errors += [DesignError(k, v, _not_a_section(k, v)) for k, v in sorted(foreign.items())]
-        known = f"unknown field; known fields: {', '.join(FIELD_PATHS)}"
-        errors += [DesignError(k, flat[k], known if i == 0 else "unknown field (known: as above)")
+        errors += [DesignError(k, flat[k], f"unknown field; {close_to(k, FIELD_PATHS)}"
+                               + (f"known fields: {', '.join(FIELD_PATHS)}" if i == 0 else "known fields as above"))
                    for i, k in enumerate(sorted(set(flat) - set(FIELD_PATHS)))]
         values = (base or Design()).to_dict() | flat
         sections = {}

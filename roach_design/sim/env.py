@@ -30,6 +30,7 @@ import numpy as np
 from mjcf_builder.physics import SHELL_PRIORITY, TIMESTEP_S
 from mjcf_builder.runtime import BACK, FRONT, SceneIndex, has_warning, quat_to_euler
 from mjcf_builder.scene import compile_model
+from roach_design.core import checks
 from roach_design.core.design import MAGNET_PROUD_M, Design
 from roach_design.core.errors import OptionError, SpecError, collected, raise_all
 from roach_design.core.seeding import ENV_STREAM, stream_rng
@@ -123,7 +124,7 @@ def randomize_mistake(name: str, lo: float | None = None, hi: float | None = Non
     """What is allowed, if ``name`` drawn from [lo, hi] is not (without a range: if the name is
     not): the one rule both a table and an ``EnvConfig`` built in code are held to."""
     if name not in RANDOMIZABLE:
-        return f"one of {', '.join(RANDOMIZABLE)}"
+        return checks.one_of(name, RANDOMIZABLE)
     if lo is None or hi is None:
         return None
     a, b = RANDOMIZABLE[name]
