@@ -14,6 +14,7 @@ from policies.curriculum import load_curriculum
 from policies.networks import RunningNorm
 from policies.train import train_base, training_designs
 from policies.trpo import TRPO, TRPOConfig
+from roach_design.bench import load_panel
 from roach_design.core.design import Design
 from roach_design.core.errors import UserError
 from roach_design.core.materials import GRADES
@@ -45,6 +46,23 @@ def test_the_design_block_spans_the_study_space() -> None:
     assert f[INDEX["design.magnets.diameter_m"] - DESIGN.start] == pytest.approx(-1.0)
     assert f[INDEX["design.tether.max_tension_n"] - DESIGN.start] == pytest.approx(1.0)
     assert f[INDEX["design.magnets.grade"] - DESIGN.start] == pytest.approx(-1.0)
+
+
+@pytest.mark.parametrize("panel", ["panel.toml", "panel-space.toml"])
+def test_the_fine_tune_panels_sit_at_the_study_space_corners(panel) -> None:
+    """Each panel design moves fields of the shipped study to an end of their range, so a panel
+    stays a set of the space's corners when the spec's ranges move."""
+    spec = load_spec(ROOT / "studies" / "magnets-and-tether.toml")
+    ends = {p.path: ({p.low, p.high} if p.choices is None else {p.choices[0], p.choices[-1]})
+            for p in spec.space if not p.fixed}
+    ends["arena.channel_width_m"] = {min(spec.channel_widths_m), max(spec.channel_widths_m)}
+    designs = load_panel(ROOT / "studies" / panel)
+    assert len({d for _, d in designs}) == len(designs)
+    for name, design in designs:
+        changed = {k: v for k, v in design.to_dict().items() if v != Design().to_dict()[k]}
+        assert changed or name == "default", name
+        for field, value in changed.items():
+            assert value in ends.get(field, ()), (name, field, value, ends.get(field))
 
 
 def test_the_environment_observes_its_design() -> None:
