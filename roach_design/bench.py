@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 import tempfile
 import time
@@ -24,7 +25,7 @@ from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
 from roach_design.core.task import condition_name
 from roach_design.evaluation.evaluate import evaluate, paired, reached
-from roach_design.evaluation.stats import mean_over_draws, paired_difference, wilson_interval
+from roach_design.evaluation.stats import mean_over_draws, paired_difference, se_of, wilson_interval
 from roach_design.sim.env import ACT_DIM, FRAME_SKIP, ClimbEnv, EnvConfig
 from roach_design.sim.obs import OBS_DIM
 from roach_design.sim.sampling import Actor, Sampler, run_path
@@ -388,11 +389,36 @@ def pool_draws(runs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
     draws = [{"run": name, "seed": run.get("seed"), "finetune_seed": run["finetune"].get("seed"),
               "mean_difference": sum(r["difference"] for r in run["designs"]) / len(panel),
               "mean_ci95": _within_draw(run["designs"])} for name, run in zip(names, runs, strict=True)]
-    designs = [{"design": d, **mean_over_draws([run["designs"][i]["difference"] for run in runs])}
+    designs = [{"design": d, **mean_over_draws([run["designs"][i]["difference"] for run in runs],
+                                               _within_se([run["designs"][i].get("ci95") for run in runs]))}
                for i, d in enumerate(panel)]
+    mean = mean_over_draws([d["mean_difference"] for d in draws], _mean_within_se(runs))
     return {"policy": first["policy"], "episodes": first["episodes"], "finetune": task,
             **{k: first[k] for k in ("spec", "task") if k in first}, "draws": draws,
-            "designs": designs, "mean": mean_over_draws([d["mean_difference"] for d in draws])}
+            "designs": designs, "mean": mean}
+
+
+def _mean_within_se(runs: list[dict[str, Any]]) -> list[float] | None:
+    """Each draw's standard error of its panel mean over its episodes: from its outcomes where it
+    kept them, else from its designs' intervals (the designs' episodes are distinct, as
+    ``panel_mean`` takes them); None if a draw has neither."""
+    out = []
+    for run in runs:
+        rows = run["designs"]
+        if (ci := _within_draw(rows)) is not None:
+            out.append(se_of(ci))
+        elif (per := _within_se([r.get("ci95") for r in rows])) is not None:
+            out.append(math.sqrt(math.fsum(s * s for s in per)) / len(rows))
+        else:
+            return None
+    return out
+
+
+def _within_se(intervals: list[Any]) -> list[float] | None:
+    """Each draw's standard error over its episodes, from its paired interval; None unless every
+    draw wrote one (runs from before the outcomes were kept)."""
+    ok = all(isinstance(c, list) and len(c) == 2 and all(isinstance(x, int | float) for x in c) for c in intervals)
+    return [se_of(c) for c in intervals] if ok else None
 
 
 def _names(run: dict[str, Any]) -> list[Any]:

@@ -476,3 +476,43 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
                          ):
         res = CliRunner().invoke(main, ["bench", "draws", *(str(files[k]) for k in names)])
         assert res.exit_code == 2 and field in res.output and "Traceback" not in res.output, res.output
+
+
+def test_an_interval_over_draws_is_never_narrower_than_the_draws_own_episodes(tmp_path) -> None:
+    """Two draws whose panel means agree to the last bit but one (their sums run in another order)
+    have a sample sd of ~1e-17; a t interval on it alone gave p ~ 1e-16 for +0.8 points. A draw's
+    value varies at least as much as its own episodes make it, so the spread used is floored there
+    (the modified Hartung-Knapp interval, Roever, Knapp & Friede 2015); above the floor it is the
+    plain t interval over the draws."""
+    from click.testing import CliRunner
+    from scipy.stats import t
+
+    from roach_design.bench import panel_mean, pool_draws
+    from roach_design.cli import main
+    from roach_design.evaluation.stats import mean_over_draws, se_of
+
+    assert 0.1 + 0.2 != 0.3 and mean_over_draws([0.1 + 0.2, 0.3])["ci95"] is None  # agreeing draws, no noise known
+    floored = mean_over_draws([0.1 + 0.2, 0.3], [0.02, 0.02])
+    half = t.ppf(0.975, 1) * 0.02 / 2**0.5
+    assert floored["ci95"] == pytest.approx([0.3 - half, 0.3 + half]) and floored["within_sd"] == pytest.approx(0.02)
+    assert floored["p"] == pytest.approx(2 * t.sf(0.3 / (0.02 / 2**0.5), 1))
+    assert mean_over_draws([0.0, 0.1], [0.01, 0.01])["ci95"] == mean_over_draws([0.0, 0.1])["ci95"]  # above the floor
+
+    def design(i: int, gain: int) -> dict:  # a design whose fine-tune climbs `gain` more of 10 episodes
+        return {"design": f"d{i}", "difference": gain / 10, "fine_tuned_outcomes": "1" * gain + "0" * (10 - gain),
+                "zero_shot_outcomes": "0" * 10}
+
+    runs = [_draw(1, 0, [], designs=[design(0, 1), design(1, 2), design(2, 3)]),
+            _draw(2, 1, [], designs=[design(0, 3), design(1, 2), design(2, 1)])]
+    means = [sum(r["difference"] for r in run["designs"]) / 3 for run in runs]
+    assert means[0] != means[1] and means[0] == pytest.approx(means[1])  # apart by an ulp
+    out = pool_draws(runs, ["a.json", "b.json"])
+    se = se_of(panel_mean(runs[0]["designs"])["ci95"])
+    half = t.ppf(0.975, 1) * se / 2**0.5
+    assert out["mean"]["ci95"] == pytest.approx([0.2 - half, 0.2 + half]) and 0.05 < out["mean"]["p"] < 1
+    files = []
+    for k, run in enumerate(runs):
+        files.append(tmp_path / f"{k}.json")
+        files[-1].write_text(json.dumps(run))
+    text = CliRunner().invoke(main, ["bench", "draws", *map(str, files)]).output
+    assert "below the draws' own episode noise" in text, text

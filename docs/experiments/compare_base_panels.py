@@ -8,7 +8,8 @@ both runs, so per design the difference is paired episode by episode (McNemar's 
 the paired interval, `paired_difference`), and pooled over the panel (`panel_mean`). With
 several pairs, each a fresh draw (its own episode and fine-tune seeds), the panel differences
 are also averaged over the draws with Student's t interval over them (`mean_over_draws`, as
-`bench draws` does), which holds the fine-tune seed's spread too. Reads the JSON only: seconds.
+`bench draws` does: its spread never below the draws' own episode noise), which holds the
+fine-tune seed's spread too. Reads the JSON only: seconds.
 """
 
 import json
@@ -16,7 +17,7 @@ import sys
 from pathlib import Path
 
 from roach_design.bench import panel_mean
-from roach_design.evaluation.stats import mean_over_draws, paired_difference
+from roach_design.evaluation.stats import mean_over_draws, paired_difference, se_of
 
 SAME = ("episodes", "seed", "task", "finetune", "spec")
 KEYS = ("zero_shot_outcomes", "fine_tuned_outcomes")
@@ -59,9 +60,11 @@ def compare(a: dict, b: dict) -> dict:
     for run, label in ((a, "A"), (b, "B")):
         print(f"{label}'s fine-tuned minus its zero-shot: {100 * run['mean_difference']:+.1f} "
               f"{_ci(run, 'mean_ci95')}, p = {run['mean_mcnemar_p']:.2g}")
+    # each difference with its standard error over this draw's episodes, the floor of its spread over draws
     return {"rows": pooled[KEYS[0]], "diffs": {
-        "B minus A, fine-tuned": means[KEYS[1]]["difference"],
-        "B's own gain": b["mean_difference"], "A's own gain": a["mean_difference"]}}
+        "B minus A, fine-tuned": (means[KEYS[1]]["difference"], se_of(means[KEYS[1]]["ci95"])),
+        "B's own gain": (b["mean_difference"], se_of(b["mean_ci95"])),
+        "A's own gain": (a["mean_difference"], se_of(a["mean_ci95"]))}}
 
 
 def main(paths: list[str]) -> None:
@@ -80,8 +83,8 @@ def main(paths: list[str]) -> None:
         print(f"\nover {len(draws)} draws (episode seeds {seeds}):\n  B minus A, zero-shot, paired over all "
               f"{m['episodes']} episodes: {100 * m['difference']:+.1f} {_ci(m)}, McNemar p = {m['mcnemar_p']:.2g}")
         for what in draws[0]["diffs"]:
-            values = [d["diffs"][what] for d in draws]
-            t = mean_over_draws(values)
+            values = [d["diffs"][what][0] for d in draws]
+            t = mean_over_draws(values, [d["diffs"][what][1] for d in draws])
             p = "none" if t["p"] is None else f"{t['p']:.2g}"
             print(f"  {what}, t over draws ({len(draws) - 1} df): {100 * t['mean']:+.1f} {_ci(t)}, p = {p} "
                   f"(draws {', '.join(f'{100 * v:+.1f}' for v in values)})")

@@ -16,7 +16,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from roach_design.bench import pool_draws
-from roach_design.evaluation.stats import mean_over_draws
+from roach_design.evaluation.stats import mean_over_draws, paired_difference, se_of
 
 
 def group_of(condition: str, by: str) -> str:
@@ -35,22 +35,23 @@ def main(paths: list[str], by: str) -> None:
     groups = list(dict.fromkeys(group_of(c, by) for c in conditions))
     for name in [d["design"] for d in runs[0]["designs"]]:
         zero, tuned, count = defaultdict(int), defaultdict(int), defaultdict(int)
-        per_draw = defaultdict(list)
+        per_draw, per_draw_se = defaultdict(list), defaultdict(list)
         for run in runs:
             row = next(d for d in run["designs"] if d["design"] == name)
-            z_d, t_d, n_d = defaultdict(int), defaultdict(int), defaultdict(int)
+            z_d, t_d = defaultdict(list), defaultdict(list)
             for i, (z, t) in enumerate(zip(row["zero_shot_outcomes"], row["fine_tuned_outcomes"], strict=True)):
                 g = group_of(conditions[i % len(conditions)], by)
-                z_d[g] += z == "1"
-                t_d[g] += t == "1"
-                n_d[g] += 1
-            for g in n_d:
-                zero[g] += z_d[g]
-                tuned[g] += t_d[g]
-                count[g] += n_d[g]
-                per_draw[g].append((t_d[g] - z_d[g]) / n_d[g])
+                z_d[g].append(z == "1")
+                t_d[g].append(t == "1")
+            for g in z_d:
+                zero[g] += sum(z_d[g])
+                tuned[g] += sum(t_d[g])
+                count[g] += len(z_d[g])
+                d = paired_difference(t_d[g], z_d[g])
+                per_draw[g].append(d["difference"])
+                per_draw_se[g].append(se_of(d["ci95"]))
         for g in groups:
-            m = mean_over_draws(per_draw[g]) if len(runs) > 1 else None
+            m = mean_over_draws(per_draw[g], per_draw_se[g]) if len(runs) > 1 else None
             print(json.dumps({"design": name, by: g, "episodes": count[g],
                               "zero_shot": zero[g] / count[g], "fine_tuned": tuned[g] / count[g],
                               "difference_by_draw": [round(v, 4) for v in per_draw[g]],

@@ -242,13 +242,19 @@ def bench_draws_cmd(paths: tuple[str, ...], as_json: bool) -> None:
     def t_ci(r: dict, sep: str = " to ") -> str:  # None: draws that agree exactly, whose spread gives none
         return "no spread: none" if r["ci95"] is None else f"{r['ci95'][0]:+.1%}{sep}{r['ci95'][1]:+.1%}"
 
-    click.echo(f"{'design':<22} {'mean over draws':>15}  {'t 95% CI':<19} {'sd between draws':>16}")
+    def within(r: dict) -> str:  # the draws' own episode noise, the floor of the spread the interval uses
+        return "-" if r.get("within_sd") is None else f"{r['within_sd']:.1%}"
+
+    click.echo(f"{'design':<22} {'mean over draws':>15}  {'t 95% CI':<19} {'sd between draws':>16} "
+               f"{'within a draw':>13}")
     for r in res["designs"] + [{"design": "panel mean", **res["mean"]}]:
-        click.echo(f"{r['design']:<22} {r['mean']:+15.1%}  {t_ci(r):<18} {r['sd']:16.1%}")
+        click.echo(f"{r['design']:<22} {r['mean']:+15.1%}  {t_ci(r):<18} {r['sd']:16.1%} {within(r):>13}")
     m = res["mean"]
     p = "" if m["p"] is None else f", p {m['p']:.2g}"
+    floored = (f", below the draws' own episode noise {m['within_sd']:.1%}, which the interval uses instead"
+               if m.get("within_sd") is not None and m["within_sd"] > m["sd"] else "")
     click.echo(f"panel mean over {m['draws']} draws {m['mean']:+.1%} [{t_ci(m, ', ')}] "
-               f"(t, {m['draws'] - 1} df){p}; between-draw sd {m['sd']:.1%} (target >= +5 points)")
+               f"(t, {m['draws'] - 1} df){p}; between-draw sd {m['sd']:.1%}{floored} (target >= +5 points)")
 
 
 @bench.command("scale")

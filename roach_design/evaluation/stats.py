@@ -4,8 +4,15 @@ from __future__ import annotations
 
 import math
 
+Z95 = 1.959964  # the normal quantile of every 95% interval here
 
-def wilson_interval(successes: float, n: float, z: float = 1.959964) -> tuple[float, float]:
+
+def se_of(ci95: list[float], z: float = Z95) -> float:
+    """The standard error behind a normal interval ``estimate -+ z se`` (a paired difference's)."""
+    return (ci95[1] - ci95[0]) / (2 * z)
+
+
+def wilson_interval(successes: float, n: float, z: float = Z95) -> tuple[float, float]:
     """95% Wilson score interval: sensible at 0 and n, unlike the normal approximation.
 
     Counts may be fractional: ``clustered_wilson_interval`` passes effective ones.
@@ -20,7 +27,7 @@ def wilson_interval(successes: float, n: float, z: float = 1.959964) -> tuple[fl
 
 
 def clustered_wilson_interval(successes: list[int], trials: list[int],
-                              z: float = 1.959964) -> tuple[float, float]:
+                              z: float = Z95) -> tuple[float, float]:
     """Wilson interval for a proportion pooled over clusters, such as the exits of one state
     counted over episodes: one episode can leave a state several times, and its exits are
     not independent trials. The counts are shrunk by the design effect (Kish 1965), the
@@ -42,7 +49,7 @@ def clustered_wilson_interval(successes: list[int], trials: list[int],
     return wilson_interval(k / deff, m / deff, z)
 
 
-def paired_difference(a: list[bool], b: list[bool], z: float = 1.959964) -> dict[str, float | list[float]]:
+def paired_difference(a: list[bool], b: list[bool], z: float = Z95) -> dict[str, float | list[float]]:
     """Success of ``a`` minus ``b`` on the same episodes (same seeds, same order).
 
     The interval is the normal one for a difference of paired proportions, with the
@@ -63,27 +70,39 @@ def paired_difference(a: list[bool], b: list[bool], z: float = 1.959964) -> dict
             "a_only": n10, "b_only": n01, "episodes": n}
 
 
-def mean_over_draws(values: list[float]) -> dict[str, float | int | list[float] | None]:
+def mean_over_draws(values: list[float], within_se: list[float] | None = None,
+                    ) -> dict[str, float | int | list[float] | None]:
     """The mean of independent repetitions with Student's t 95% interval over them, and the two-sided
     p that the mean is 0. Each repetition is a whole draw (its own seeds for everything that is
     random), so their spread holds every source of noise the draws vary: an interval inside one
-    draw holds only what that draw resampled (a panel run's episodes, not its fine-tune seed)."""
+    draw holds only what that draw resampled (a panel run's episodes, not its fine-tune seed).
+
+    ``within_se``: each draw's standard error over its own episodes, where known. A draw's value
+    varies at least that much, so the spread the interval uses is never below their root mean
+    square (``within_sd``): a few draws that happen to lie close together (their sample sd has
+    k - 1 degrees of freedom) do not make an interval narrower than the episodes allow."""
     from scipy.stats import t
 
     if len(values) < 2:
         raise ValueError("an interval over draws needs at least two draws")
     k = len(values)
+    if within_se is not None and len(within_se) != k:
+        raise ValueError("one within-draw standard error a draw")
     mean = math.fsum(values) / k
     sd = math.sqrt(math.fsum((v - mean) ** 2 for v in values) / (k - 1))
-    se = sd / math.sqrt(k)
-    if min(values) == max(values) != 0:  # not se == 0: the mean of equal floats may miss them by an ulp
-        # draws that agree exactly (a few episodes of a rare outcome in each) show no spread, not
-        # certainty: the t interval is undefined, and reading it as a zero-width one would call
-        # one episode a draw a result
-        return {"mean": mean, "ci95": None, "sd": sd, "p": None, "draws": k}
-    half = float(t.ppf(0.975, k - 1)) * se
-    p = float(2 * t.sf(abs(mean) / se, k - 1)) if se > 0 else 1.0  # every draw exactly 0
-    return {"mean": mean, "ci95": [mean - half, mean + half], "sd": sd, "p": p, "draws": k}
+    within = math.sqrt(math.fsum(s * s for s in within_se) / k) if within_se is not None else None
+    out = {"mean": mean, "sd": sd, "within_sd": within, "draws": k}
+    spread = max(sd, within or 0.0)
+    if math.isclose(min(values), max(values), rel_tol=1e-9, abs_tol=1e-12) and not within:
+        # draws that agree (to the rounding of their sums) show no spread, not certainty: every draw
+        # exactly 0 is no difference; any other agreement (a few episodes of a rare outcome in each)
+        # leaves the t interval undefined, and reading it as a zero-width one would call one episode
+        # a draw a result
+        zero = max(abs(v) for v in values) == 0
+        return {**out, "ci95": [mean, mean] if zero else None, "p": 1.0 if zero else None}
+    half = float(t.ppf(0.975, k - 1)) * spread / math.sqrt(k)
+    p = float(2 * t.sf(abs(mean) / (spread / math.sqrt(k)), k - 1))
+    return {**out, "ci95": [mean - half, mean + half], "p": p}
 
 
 def holm_adjust(pvalues: list[float]) -> list[float]:
