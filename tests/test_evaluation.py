@@ -482,7 +482,7 @@ def test_an_interval_over_draws_is_never_narrower_than_the_draws_own_episodes(tm
     """Two draws whose panel means agree to the last bit but one (their sums run in another order)
     have a sample sd of ~1e-17; a t interval on it alone gave p ~ 1e-16 for +0.8 points. A draw's
     value varies at least as much as its own episodes make it, so the spread used is floored there
-    (the modified Hartung-Knapp interval, Roever, Knapp & Friede 2015); above the floor it is the
+    (as the modified Hartung-Knapp interval floors its variance, Roever, Knapp & Friede 2015); above the floor it is the
     plain t interval over the draws."""
     from click.testing import CliRunner
     from scipy.stats import t

@@ -80,7 +80,9 @@ def mean_over_draws(values: list[float], within_se: list[float] | None = None,
     ``within_se``: each draw's standard error over its own episodes, where known. A draw's value
     varies at least that much, so the spread the interval uses is never below their root mean
     square (``within_sd``): a few draws that happen to lie close together (their sample sd has
-    k - 1 degrees of freedom) do not make an interval narrower than the episodes allow."""
+    k - 1 degrees of freedom) do not make an interval narrower than the episodes allow. It is
+    the floor the modified Hartung-Knapp interval of random-effects meta-analysis puts on its
+    variance (Roever, Knapp & Friede 2015, BMC Med. Res. Methodol. 15:99), the draws weighted equally."""
     from scipy.stats import t
 
     if len(values) < 2:
