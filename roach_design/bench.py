@@ -392,20 +392,20 @@ def pool_draws(runs: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
     designs = [{"design": d, **mean_over_draws([run["designs"][i]["difference"] for run in runs],
                                                _within_se([run["designs"][i].get("ci95") for run in runs]))}
                for i, d in enumerate(panel)]
-    mean = mean_over_draws([d["mean_difference"] for d in draws], _mean_within_se(runs))
+    mean = mean_over_draws([d["mean_difference"] for d in draws], _mean_within_se(draws, runs))
     return {"policy": first["policy"], "episodes": first["episodes"], "finetune": task,
             **{k: first[k] for k in ("spec", "task") if k in first}, "draws": draws,
             "designs": designs, "mean": mean}
 
 
-def _mean_within_se(runs: list[dict[str, Any]]) -> list[float] | None:
-    """Each draw's standard error of its panel mean over its episodes: from its outcomes where it
-    kept them, else from its designs' intervals (the designs' episodes are distinct, as
-    ``panel_mean`` takes them); None if a draw has neither."""
+def _mean_within_se(draws: list[dict[str, Any]], runs: list[dict[str, Any]]) -> list[float] | None:
+    """Each draw's standard error of its panel mean over its episodes: from its interval over its
+    outcomes where it kept them, else from its designs' intervals (the designs' episodes are
+    distinct, as ``panel_mean`` takes them); None if a draw has neither."""
     out = []
-    for run in runs:
+    for draw, run in zip(draws, runs, strict=True):
         rows = run["designs"]
-        if (ci := _within_draw(rows)) is not None:
+        if (ci := draw["mean_ci95"]) is not None:
             out.append(se_of(ci))
         elif (per := _within_se([r.get("ci95") for r in rows])) is not None:
             out.append(math.sqrt(math.fsum(s * s for s in per)) / len(rows))
