@@ -48,7 +48,7 @@ def test_the_design_block_spans_the_study_space() -> None:
     assert f[INDEX["design.magnets.grade"] - DESIGN.start] == pytest.approx(-1.0)
 
 
-@pytest.mark.parametrize("panel", ["panel.toml", "panel-space.toml", "panel-leads.toml"])
+@pytest.mark.parametrize("panel", sorted(p.name for p in (ROOT / "studies").glob("panel*.toml")))
 def test_the_fine_tune_panels_sit_at_the_study_space_corners(panel) -> None:
     """Each panel design moves fields of the shipped study to an end of their range, so a panel
     stays a set of the space's corners when the spec's ranges move."""
