@@ -48,10 +48,15 @@ def test_the_design_block_spans_the_study_space() -> None:
     assert f[INDEX["design.magnets.grade"] - DESIGN.start] == pytest.approx(-1.0)
 
 
-@pytest.mark.parametrize("panel", sorted(p.name for p in (ROOT / "studies").glob("panel*.toml")))
+PANELS = sorted(p.name for p in (ROOT / "studies").glob("panel*.toml"))
+
+
+@pytest.mark.parametrize("panel", PANELS)
 def test_the_fine_tune_panels_sit_at_the_study_space_corners(panel) -> None:
     """Each panel design moves fields of the shipped study to an end of their range, so a panel
-    stays a set of the space's corners when the spec's ranges move."""
+    stays a set of the space's corners when the spec's ranges move. Every studies/panel*.toml is
+    held, and the four the documents cite must be among them (an empty glob would test nothing)."""
+    assert {"panel.toml", "panel-space.toml", "panel-leads.toml", "panel-nose.toml"} <= set(PANELS)
     spec = load_spec(ROOT / "studies" / "magnets-and-tether.toml")
     ends = {p.path: ({p.low, p.high} if p.choices is None else {p.choices[0], p.choices[-1]})
             for p in spec.space if not p.fixed}
