@@ -166,6 +166,10 @@ def load(directory: str | Path, config: TRPOConfig | None = None, option: str = 
     robot = (meta["obs_dim"], meta["act_dim"]) == (OBS_DIM, ACT_DIM)
     algo = robot_trpo(cfg) if robot else TRPO(meta["obs_dim"], meta["act_dim"], cfg)
     arrays = _arrays(d, option)
+    if bad := [k for k, v in arrays.items() if v.dtype.kind in "fc" and not np.isfinite(v).all()]:
+        # a diverged run's weights: every action would be NaN and the simulation would stop at once
+        raise CheckpointError(option, str(d / WEIGHTS), f"finite weights ({', '.join(bad[:3])}"
+                                                        f"{' and more' if len(bad) > 3 else ''} hold NaN or inf)")
     try:
         _from_arrays(algo, arrays)
     except (KeyError, RuntimeError, ValueError) as exc:  # missing arrays, wrong shapes

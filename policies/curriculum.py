@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from roach_design.core import checks
-from roach_design.core.design import Design, read_toml
-from roach_design.core.errors import OptionError, SpecError, UserError, collected, raise_all
+from roach_design.core.design import Design, bounds, read_toml
+from roach_design.core.errors import OptionError, SpecError, UserError, collected, combine, raise_all
 from roach_design.core.limits import MAX_EPISODES, MAX_HORIZON_S, MAX_ITERATIONS
 from roach_design.core.task import apply_obstacle
 from roach_design.sim.env import CONTROL_DT_S, EnvConfig, RewardWeights, randomize_table
@@ -77,8 +78,9 @@ class Stage:
         return last - prev < self.plateau_tolerance * max(abs(prev), 1e-6)
 
 
+ARENA_FIELDS = ("step_height_m", "slope_angle_deg", "channel_width_m")  # a stage's arena: the Design's own ranges
 _STAGE_RANGES: dict[str, tuple[float, float]] = {  # numeric fields: allowed [low, high]
-    "step_height_m": (0.0, 0.2), "slope_angle_deg": (0.0, 60.0), "channel_width_m": (0.063, 1.0),
+    **{f: bounds(Design(), f"arena.{f}") for f in ARENA_FIELDS},
     "horizon_actions": (1, round(MAX_HORIZON_S / CONTROL_DT_S)), "max_iterations": (0, MAX_ITERATIONS),
     "min_iterations": (0, MAX_ITERATIONS), "plateau_window": (1, MAX_ITERATIONS), "plateau_tolerance": (0.0, 10.0),
     "imitation_episodes": (1, MAX_EPISODES), "imitation_epochs": (1, MAX_ITERATIONS), "imitation_noise": (0.0, 10.0),
@@ -133,16 +135,19 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
     errors += [SpecError(f"defaults.{k}", defaults[k], checks.one_of(k, sorted(known - {"name"})))
                for k in sorted(set(defaults) - (known - {"name"}))]
     base = _checked("defaults", {k: v for k, v in defaults.items() if k in known - {"name"}}, errors)
-    stages = []
+    stages, seen = [], []  # seen: every stage's name so far, mistaken stages' too
     for i, own in enumerate(data.get("stage", [])):
         if not isinstance(own, dict):
             errors.append(SpecError(f"stage[{i}]", own, "a [[stage]] table"))
+            seen.append(None)
             continue
         mistakes: list[UserError] = [SpecError(f"stage[{i}].{k}", own[k], checks.one_of(k, sorted(known)))
                                      for k in sorted(set(own) - known)]
         if "name" not in own:
             mistakes.append(SpecError(f"stage[{i}].name", None, "a name for every stage"))
         raw = {**base, **_checked(f"stage[{i}]", {k: v for k, v in own.items() if k in known}, mistakes)}
+        mistakes += _stage_mistakes(i, raw, seen)
+        seen.append(raw.get("name"))
         if not mistakes:
             with collected(mistakes):  # what needs the stage whole: its first mistake
                 stages.append(_stage(i, raw))
@@ -153,15 +158,38 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
     return stages
 
 
+STAGE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,79}")  # a folder name under stages/: no separators
+
+
+def _stage_mistakes(i: int, raw: dict, earlier: list[str | None]) -> list[UserError]:
+    """What a stage's fields cannot be together or beside the stages before it."""
+    out: list[UserError] = []
+    name = raw.get("name")
+    if isinstance(name, str) and (not STAGE_NAME.fullmatch(name) or ".." in name):
+        out.append(SpecError(f"stage[{i}].name", name, "1 to 80 letters, digits, '.', '_' or '-', starting with a "
+                                                       "letter or digit (it names the stage's folder)"))
+    elif isinstance(name, str) and name in earlier:
+        out.append(SpecError(f"stage[{i}].name", name, f"a name no other stage has (stage[{earlier.index(name)}] "
+                                                       "has it; a stage is resumed and selected by its name)"))
+    lo, hi = raw.get("min_iterations", Stage.min_iterations), raw.get("max_iterations", Stage.max_iterations)
+    if isinstance(lo, int) and isinstance(hi, int) and lo > hi:
+        out.append(SpecError(f"stage[{i}].min_iterations", lo, f"at most max_iterations ({hi})"))
+    return out
+
+
 def _stage(i: int, raw: dict) -> Stage:
     stage = Stage(**raw)
     if stage.kind not in ("trpo", "imitate"):
         raise SpecError(f"stage[{i}].kind", stage.kind, "trpo or imitate")
-    stage.design(Design())  # validates obstacle, heights, channel width
+    try:  # the arena the stage sets, and its start, reward and physics draws
+        stage.design(Design())
+        stage.env_config()
+    except UserError as exc:  # named as the stage's own fields, not the Design's or EnvConfig's
+        raise combine([SpecError(f"stage[{i}].{e.path.removeprefix('arena.')}", e.value, e.allowed)
+                       for e in exc.errors()]) from None
     for field_name in ("imitation_obstacles", "design_obstacles"):
         for obstacle in getattr(stage, field_name):
             apply_obstacle(Design(), obstacle, option=f"stage[{i}].{field_name}")
-    stage.env_config()  # validates start and reward
     return stage
 
 

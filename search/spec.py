@@ -145,8 +145,13 @@ class StudySpec:
             d = design if searched & {"arena.obstacle", "arena.step_height_m", "arena.slope_angle_deg"} else \
                 apply_obstacle(design, obstacle, "task.obstacles")
             for width in self.channel_widths_m or (None,):
-                out.append(d if width is None or "arena.channel_width_m" in searched
-                           else d.replace(**{"arena.channel_width_m": width}))
+                if width is None or "arena.channel_width_m" in searched:
+                    out.append(d)
+                    continue
+                try:
+                    out.append(d.replace(**{"arena.channel_width_m": width}))
+                except UserError as exc:  # named as the spec's field, which the user wrote
+                    raise SpecError("task.channel_widths_m", width, exc.allowed) from None
         return list(dict.fromkeys(out))  # searched arena fields can make conditions coincide
 
     @property

@@ -111,7 +111,26 @@ class _HeartbeatStorage(RDBStorage):
                             if t.datetime_start is not None and now - t.datetime_start > grace]
 
 
+def sqlite_path(url: str) -> str | None:
+    """The file of a ``sqlite:///PATH`` URL ("" or ":memory:" for an in-memory one); None for other storages."""
+    if not url.startswith("sqlite:"):
+        return None
+    path = url.partition(":///")[2].split("?", 1)[0]
+    return ":memory:" if "mode=memory" in url else path
+
+
+def absolute_sqlite(url: str) -> str:
+    """A relative SQLite path made absolute, so the study is found from any folder later."""
+    path = sqlite_path(url)
+    if not path or path == ":memory:" or os.path.isabs(path):
+        return url
+    return url.replace(path, os.path.abspath(path), 1)
+
+
 def make_storage(url: str, heartbeat_s: float | None = None) -> optuna.storages.BaseStorage:
+    if sqlite_path(url) in ("", ":memory:"):
+        raise StudyError("--storage", url, "a SQLite file (sqlite:///PATH) or a server URL: an in-memory database "
+                                           "is gone, with every trial, when the command ends")
     beat = HEARTBEAT_S if heartbeat_s is None else heartbeat_s
     kwargs = {}
     if url.startswith("sqlite"):

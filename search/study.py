@@ -27,7 +27,7 @@ from search.confirm import COMPARISON_KEYS, CONFIRM_ATTR, evidence_lines, run_co
 from search.confirm import summary as confirmation_summary
 from search.objective import Objective, TrialFailed, TrialTakenOver, trial_dir
 from search.spec import StudySpec, load_spec, parse_spec, task_lines
-from search.storage import STORAGE_ENV, make_storage, redact, without_password
+from search.storage import STORAGE_ENV, absolute_sqlite, make_storage, redact, sqlite_path, without_password
 
 RUNS_ENV = "ROACH_DESIGN_RUNS"
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -87,11 +87,10 @@ def _write_private(path: Path, text: str) -> None:
 
 def _check_database(url: str) -> None:
     """A missing SQLite file is an error: opening it would silently make a new, empty study."""
-    if url.startswith("sqlite:///"):
-        path = url[len("sqlite:///"):].split("?", 1)[0]
-        if path and path != ":memory:" and not Path(path).is_file():
-            raise StudyError("--storage", url, f"an existing study database ({path} is missing; 'study create' "
-                                               "makes a new study)")
+    path = sqlite_path(url)
+    if path and path != ":memory:" and not Path(path).is_file():
+        raise StudyError("--storage", url, f"an existing study database ({path} is missing; 'study create' "
+                                           "makes a new study)")
 
 
 def spec_diff(old: str, new: str) -> list[str]:
@@ -128,10 +127,16 @@ def create(name: str, spec_path: str | Path, storage: str | None = None, load_if
     _check_name(name)
     spec = load_spec(spec_path)
     _check_base_policy(spec)
-    url = storage or os.environ.get(STORAGE_ENV) or default_storage(name)
+    url = absolute_sqlite(storage or os.environ.get(STORAGE_ENV) or default_storage(name))
     folder = run_dir(name)
+    made = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)  # the SQLite default lives in it
-    store = make_storage(url)  # unreachable or refused: an error before anything is written
+    try:
+        store = make_storage(url)  # unreachable or refused: an error before anything is written
+    except UserError:
+        if made and not any(folder.iterdir()):
+            folder.rmdir()  # nor an empty run folder left behind
+        raise
     existing = {s.study_name for s in optuna.get_all_study_summaries(storage=store)}
     if name in existing:
         if not load_if_exists:

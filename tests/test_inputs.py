@@ -10,11 +10,14 @@ reaches the terminal.
 
 from __future__ import annotations
 
+import io
 import json
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
@@ -27,8 +30,10 @@ from roach_design.core.errors import SpecError
 from roach_design.sim import env as env_module
 from roach_design.sim import sampling
 from roach_design.sim.env import ACT_DIM, OBS_DIM
+from search.spec import load_spec
 
 GARBAGE = bytes(range(256)) * 8
+PANEL = Path(__file__).resolve().parents[1] / "studies" / "panel.toml"
 HUGE = "1" + "0" * 400
 
 DESIGNS = {
@@ -96,6 +101,11 @@ CURRICULA = {
     "mix-weights-negative": b'[[stage]]\nname = "a"\nstart = "mix"\nmix_weights = [1, 1, -1, 1]\n',
     "mix-weights-zero": b'[[stage]]\nname = "a"\nstart = "mix"\nmix_weights = [0, 0, 0, 0]\n',
     "mix-weights-text": b'[[stage]]\nname = "a"\nstart = "mix"\nmix_weights = ["II"]\n',
+    "same-name-twice": b'[[stage]]\nname = "a"\n[[stage]]\nname = "a"\n',
+    "name-with-a-path": b'[[stage]]\nname = "a/../../b"\n',
+    "empty-name": b'[[stage]]\nname = ""\n',
+    "min-above-max": b'[[stage]]\nname = "a"\nmin_iterations = 60\nmax_iterations = 50\n',
+    "step-too-high": b'[[stage]]\nname = "a"\nstep_height_m = 0.15\n',
 }
 
 
@@ -125,6 +135,11 @@ def _broken_checkpoints(tmp_path, base) -> dict[str, str]:
         "missing-trpo": (real, json.dumps({**json.loads(meta), "trpo": None})),
         "string-dims": (real, json.dumps({**json.loads(meta), "obs_dim": "29"})),
     }
+    arrays = dict(np.load(base / checkpoint.WEIGHTS))
+    arrays["policy.log_std"] = arrays["policy.log_std"] * np.nan  # a diverged run's weights
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    cases["nan-weights"] = (buf.getvalue(), meta)
     for name, (weights, meta_text) in cases.items():
         d = tmp_path / "ck" / name
         d.mkdir(parents=True)
@@ -192,6 +207,66 @@ def test_a_curriculum_with_several_mistakes_lists_every_one(tmp_path) -> None:
                                                     "stage[0].max_iterations", "stage[1].name", "stage[2].kind"]
 
 
+def test_a_stage_mistake_names_the_stage_field(tmp_path) -> None:
+    """Not the Design's or the environment's field that the stage's value reached."""
+    f = tmp_path / "cur.toml"
+    f.write_text('[[stage]]\nname = "a"\nstep_height_m = 0.15\n[[stage]]\nname = "b"\nstart = "IV"\n'
+                 '[[stage]]\nname = "a"\n')
+    with pytest.raises(SpecError) as err:
+        load_curriculum(f)
+    assert [e.path for e in err.value.errors()] == ["stage[0].step_height_m", "stage[1].start", "stage[2].name"]
+    assert "0.005 to 0.08" in str(err.value)  # the Design's own range, the one the stage is held to
+
+
+def test_a_spec_mistake_names_the_spec_field(tmp_path, base) -> None:
+    """A channel width the task sets, and a broken base policy the bench reads from the spec."""
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC_OK.format(base=base) + "[task]\nchannel_widths_m = [0.01]\n")
+    with pytest.raises(SpecError, match=r"'task.channel_widths_m' = 0.01"):
+        load_spec(spec)
+    spec.write_text(SPEC_OK.format(base=tmp_path / "no-such-policy"))
+    res = CliRunner().invoke(main, ["bench", "finetune", "--spec", str(spec), "--panel", str(PANEL)])
+    assert res.exit_code == 2 and "'study.base_policy'" in res.output, res.output
+
+
+def test_a_hand_edited_bench_run_is_refused_with_what_it_lacks(tmp_path) -> None:
+    row = {"design": "default", "zero_shot": 0.5, "fine_tuned": 0.5, "difference": 0.0,
+           "zero_shot_outcomes": "10", "fine_tuned_outcomes": "01"}
+    good = {"policy": "policies/base", "seed": 1, "episodes": 2,
+            "finetune": {"seed": 0, "max_kl": 0.01, "iterations": 1, "batch_actions": 60},
+            "designs": [row]}
+    broken = {"no-seed": {**good, "seed": None}, "designs-an-int": {**good, "designs": 3},
+              "row-an-int": {**good, "designs": [3]}, "no-name": {**good, "designs": [{**row, "design": None}]},
+              "short-outcomes": {**good, "designs": [{**row, "fine_tuned_outcomes": "0"}]},
+              "letters": {**good, "designs": [{**row, "fine_tuned_outcomes": "xx"}]},
+              "empty-finetune": {**good, "finetune": {}}}
+    ok, other = tmp_path / "ok.json", tmp_path / "other-draw.json"
+    ok.write_text(json.dumps(good))
+    other.write_text(json.dumps({**good, "seed": 2, "finetune": {**good["finetune"], "seed": 1}}))
+    for args in (["compare", str(ok), str(ok)], ["draws", str(ok), str(other)]):  # the good ones are read
+        assert CliRunner().invoke(main, ["bench", *args], catch_exceptions=False).exit_code == 0
+    for name, run in broken.items():
+        f = tmp_path / f"{name}.json"
+        f.write_text(json.dumps(run))
+        _refused(["bench", "compare", str(ok), str(f)])
+        _refused(["bench", "draws", str(ok), str(f)])
+
+
+def test_a_relative_sqlite_path_is_kept_absolute(tmp_path, base, monkeypatch) -> None:
+    """So the study is found again from any folder, not only the one it was created in."""
+    monkeypatch.setenv("ROACH_DESIGN_RUNS", str(tmp_path / "runs"))
+    spec = tmp_path / "spec.toml"
+    spec.write_text(SPEC_OK.format(base=base))
+    (tmp_path / "here").mkdir()
+    monkeypatch.chdir(tmp_path / "here")
+    res = CliRunner().invoke(main, ["study", "create", "rel", "--spec", str(spec), "--storage", "sqlite:///rel.db"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "runs" / "studies" / "rel" / "storage.txt").read_text().strip() == \
+        f"sqlite:///{tmp_path / 'here' / 'rel.db'}"
+    monkeypatch.chdir(tmp_path)
+    assert CliRunner().invoke(main, ["study", "status", "rel"]).exit_code == 0
+
+
 def test_a_misspelt_key_is_answered_with_its_likely_fix(tmp_path, base) -> None:
     """A typo is the usual unknown key: the message names the nearest known one before the long list,
     and a key like no known one gets the list alone."""
@@ -235,13 +310,25 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
                   ["--workers", "-1"], ["--start-x", "nan"], ["--scenario", "I", "--start-x", "0", "--start-y", "0"],
                   ["--scenario", "I", "--start-x", "-0.05"], ["--scenario", "I", "--start-y", "0.5"],
                   ["--scenario", "V"], ["--obstacle", "stair:3"], ["--obstacle", "step:0.5"],
-                  ["--out", str(a_file / "sub")], ["--out", "/proc/no-such-place/out"]):
+                  ["--out", str(a_file / "sub")], ["--out", "/proc/no-such-place/out"],
+                  ["--out", ""], ["--start-x", "-0.5"], ["--scenario", "II", "--start-y", "0.01"],
+                  ["--obstacle", "flat:3"], ["--obstacle", ""], ["--obstacle", "slope:nan"]):
         _refused(ev + extra)
+    # a group option before a sub-command would be dropped by click, and the sub-command run on its defaults
+    for before, sub in ((["--episodes", "3"], "table"), (["--design", str(a_file)], "map"),
+                        (["--obstacle", "step:0.06"], "table")):
+        res = CliRunner().invoke(main, ["evaluate", *before, sub, "--controller", "scripted", "--out",
+                                        str(tmp_path / "t")])
+        assert res.exit_code == 2 and f"{before[0]} given before '{sub}'" in res.output, res.output
+    _refused(["train", "select", "--out", str(base)])  # a checkpoint, not a train base folder with stages/
+    _refused(["bench", "trpo", "--gym", "No-such-task-v0"])
+    _refused(["bench", "trpo", "--gym", ""])
     ft = ["train", "finetune", "--policy", str(base)]
     for extra in (["--batch", "0", "--out", str(tmp_path / "f")], ["--iterations", "-1", "--out", str(tmp_path / "f")],
                   ["--out", str(base)], ["--out", str(a_file)], ["--horizon", "inf", "--out", str(tmp_path / "f")]):
         _refused(ft + extra)
-    for extra in (["--out", str(tmp_path / "x.txt")], ["--out", str(tmp_path)], ["--width", "0", "--out", "x.png"]):
+    for extra in (["--out", str(tmp_path / "x.txt")], ["--out", str(tmp_path)], ["--width", "0", "--out", "x.png"],
+                  ["--out", str(tmp_path / "x.png") + "/"]):
         _refused(["render", "--controller", "scripted"] + extra)
     _refused(["train", "base", "--out", str(a_file)])
     _refused(["train", "base", "--batch", "0", "--out", str(tmp_path / "b")])
@@ -259,6 +346,8 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
                  ["study", "run", "ok", "--trials", "1", "--sampling-workers", "-1"],
                  ["study", "dashboard", "ok", "--port", "0"], ["study", "dashboard", "ok", "--port", "70000"],
                  ["study", "status", "no-such-study"], ["study", "status", "bad name!"],
+                 ["study", "status", "ok", "--storage", "sqlite:///"],  # in memory: no study, ever
+                 ["study", "create", "mem", "--spec", str(spec), "--storage", "sqlite:///:memory:"],
                  ["study", "export-best", "ok", "--out", str(a_file)],
                  ["study", "create", "ok", "--spec", str(spec)]):  # exists, no --load-if-exists
         _refused(args)
@@ -269,6 +358,7 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
     res = CliRunner().invoke(main, ["study", "create", "nowhere", "--spec", str(spec),
                                     "--storage", f"sqlite:///{a_file}/sub/x.db"])
     assert res.exit_code == 2 and res.output.count("unable to open database file") == 1, res.output
+    assert not (tmp_path / "runs" / "studies" / "nowhere").exists()  # nor an empty run folder left behind
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()

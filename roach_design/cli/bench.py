@@ -76,13 +76,18 @@ def bench_sim_cmd(actions: int, workers: int, seed: int, as_json: bool) -> None:
 @click.option("--json", "as_json", is_flag=True)
 def bench_trpo_cmd(workers: int, seed: int, gym_id: str | None, steps: int, seeds: int, as_json: bool) -> None:
     """One TRPO iteration on our environment (sampling vs update time), or --gym: against sb3-contrib."""
-    if gym_id:
+    if gym_id is not None:
         try:
-            import gymnasium  # noqa: F401
+            import gymnasium
             import sb3_contrib  # noqa: F401
         except ImportError as exc:
             need = f"--gym needs the optional peer packages ({exc.name}): pip install '.[peer]'"
             raise click.UsageError(need) from None
+        try:  # before any training: an unknown id would otherwise end in gymnasium's traceback
+            gymnasium.spec(gym_id)
+        except gymnasium.error.Error as exc:
+            raise click.BadParameter(f"{gym_id!r}: a registered Gymnasium task id, e.g. InvertedDoublePendulum-v5 "
+                                     f"or Hopper-v5 ({exc})", param_hint="'--gym'") from None
         res = bench_trpo_gym(gym_id, steps, seeds)
         if as_json:
             click.echo(_json(res))
@@ -139,6 +144,7 @@ def bench_finetune_cmd(ctx, panel, policy_dir, episodes, seed, finetune_seed, ma
 
     load_panel(panel)
     task = FineTuneTask(seed=finetune_seed, max_kl=max_kl)
+    policy_field = "--policy"
     if spec_path is not None:
         spec = load_spec(spec_path)
 
@@ -146,8 +152,9 @@ def bench_finetune_cmd(ctx, panel, policy_dir, episodes, seed, finetune_seed, ma
             return ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT
 
         task = replace(spec.finetune_task(), seed=finetune_seed, **({"max_kl": max_kl} if given("max_kl") else {}))
-        policy_dir = policy_dir if given("policy_dir") else str(spec.base_policy_dir)  # the trials' base policy
-    check(policy_dir)
+        if not given("policy_dir"):  # the trials' base policy, named by the spec's field if it is broken
+            policy_dir, policy_field = str(spec.base_policy_dir), "study.base_policy"
+    check(policy_dir, policy_field)
     res = bench_finetune(panel, policy_dir, episodes, seed, workers, task, spec=spec_path)
     if as_json:
         click.echo(_json(res))
@@ -187,8 +194,43 @@ def _read_runs(paths: list[str], where: str) -> list[dict]:
         if not (shaped and isinstance(run.get("finetune"), dict)):
             raise OptionError(where, path, "the JSON object 'bench finetune --json' prints, with its "
                               f"'designs' list and 'finetune' task (this file holds a {type(run).__name__})")
+        if mistake := _run_mistake(run):  # a hand-edited run: the field by its file, as the pooling names them
+            field, value, allowed = mistake
+            raise OptionError(f"{path}: {field}", value, f"{allowed}, as 'bench finetune --json' writes it")
         runs.append(run)
     return runs
+
+
+def _budget(f: dict) -> str:
+    kl = f"KL {f['max_kl']:g}" if "max_kl" in f else "KL not recorded"
+    return f"seed {f['seed']}, {kl}, {f['iterations']} x {f['batch_actions']}"
+
+
+def _is(v: object, kind: type | tuple[type, ...]) -> bool:
+    return isinstance(v, kind) and not isinstance(v, bool)
+
+
+def _run_mistake(run: dict) -> tuple[str, object, str] | None:
+    """The first field the readers rely on that a run lacks or holds wrongly: (field, value, what is allowed)."""
+    for key, kind, allowed in (("policy", str, "a policy folder"), ("seed", int, "an integer"),
+                               ("episodes", int, "an integer")):
+        if not _is(run.get(key), kind):
+            return key, run.get(key), allowed
+    f = run["finetune"]
+    for key in ("seed", "max_kl", "iterations", "batch_actions"):  # max_kl: absent from runs made before it was one
+        if not _is(f.get(key), (int, float)) and (key != "max_kl" or key in f):
+            return f"finetune.{key}", f.get(key), "a number"
+    for i, d in enumerate(run["designs"]):
+        if not (isinstance(d, dict) and isinstance(d.get("design"), str)):
+            return f"designs[{i}]", d, "an object with its 'design' name"
+        for key in ("zero_shot", "fine_tuned", "difference"):  # the rates, where written (outcomes suffice)
+            if key in d and not _is(d[key], (int, float)):
+                return f"designs.{d['design']}.{key}", d[key], "a number"
+        for key in ("zero_shot_outcomes", "fine_tuned_outcomes"):
+            v = d.get(key)
+            if v is not None and not (isinstance(v, str) and len(v) == run["episodes"] and set(v) <= {"0", "1"}):
+                return f"designs.{d['design']}.{key}", v, f"a string of {run['episodes']} 0s and 1s (one an episode)"
+    return None
 
 
 @bench.command("compare")
@@ -205,7 +247,7 @@ def bench_compare_cmd(a_path: str, b_path: str, as_json: bool) -> None:
     shown = ("seed", "max_kl", "iterations", "batch_actions")
     differ = [k for k in sorted(set(fa) | set(fb)) if k not in shown and fa.get(k) != fb.get(k)]
     # what else tells them apart; a field a run lacks is one its fine-tune left as it was and did not write
-    label = {k: ", ".join(["seed {seed}, KL {max_kl:g}, {iterations} x {batch_actions}".format(**res[k]["finetune"]),
+    label = {k: ", ".join([_budget(res[k]["finetune"]),
                            *(f"{n} {res[k]['finetune'].get(n, 'not recorded')}" for n in differ)])
              for k in "ab"}
     click.echo(f"A = {a_path} (fine-tune {label['a']})\nB = {b_path} (fine-tune {label['b']})")

@@ -71,6 +71,8 @@ def check_writable_dir(option: str, path: str | Path) -> Path:
     Probes the nearest existing folder with a temporary file and creates nothing, so a
     command refused for another reason leaves no empty folder behind.
     """
+    if not str(path).strip():  # Path("") is the current folder: an empty --out would write there unasked
+        raise OptionError(option, str(path), "a folder path (not empty)")
     p = Path(path)
     anc = next(a for a in (p, *p.parents) if a.exists() or a == a.parent)
     if not anc.is_dir():
@@ -84,6 +86,8 @@ def check_writable_dir(option: str, path: str | Path) -> Path:
 
 
 def check_writable_file(option: str, path: str | Path, suffixes: tuple[str, ...]) -> Path:
+    if str(path).endswith(("/", "\\")):  # "x.png/" names a folder, though its suffix reads as a file's
+        raise OptionError(option, str(path), "a file path (this names a folder)")
     p = Path(path)
     if p.suffix.lower() not in suffixes:
         raise OptionError(option, str(path), f"a file ending in {', '.join(suffixes)}")

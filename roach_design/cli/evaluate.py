@@ -57,7 +57,12 @@ def evaluate_cmd(ctx, policy_dir, controller, design_path, scenario, obstacle, s
     Sub-commands: ``table`` (the paper's Table 4.1) and ``map`` (primitive I, Figure 4.2).
     """
     if ctx.invoked_subcommand is not None:
+        _refuse_group_options(ctx)
         return
+    if scenario != "I" and (start_x is not None or start_y is not None):
+        raise click.BadParameter(f"{start_x if start_x is not None else start_y}: only with --scenario I (the other "
+                                 "scenarios start where the paper puts them)",
+                                 param_hint="'--start-x'" if start_x is not None else "'--start-y'")
     design = load_design(design_path, obstacle)
     actor = load_actor(policy_dir, controller)
     start_xy = None
@@ -86,6 +91,25 @@ def evaluate_cmd(ctx, policy_dir, controller, design_path, scenario, obstacle, s
             lo, hi = tr["ci95"]
             click.echo(f"    {tr['from'] + ' -> ' + tr['to']:<24} {tr['probability']:.3f} [{lo:.2f}, {hi:.2f}]"
                        f"  ({tr['count']} exit{'' if tr['count'] == 1 else 's'})")
+
+
+def _refuse_group_options(ctx: click.Context) -> None:
+    """Options before a sub-command belong to the group, which click would drop: the sub-command
+    would run on its defaults, so stop and say where they go."""
+    sub = ctx.command.get_command(ctx, ctx.invoked_subcommand)
+    given = [p.opts[0] for p in ctx.command.params
+             if ctx.get_parameter_source(p.name) is not click.core.ParameterSource.DEFAULT]
+    if not given:
+        return
+    theirs = {o for p in sub.params for o in getattr(p, "opts", ())}
+    movable, foreign = [o for o in given if o in theirs], [o for o in given if o not in theirs]
+    advice = []
+    if movable:
+        advice.append(f"put {', '.join(movable)} after it (roach-design evaluate {sub.name} {' '.join(movable)} ...)")
+    if foreign:
+        advice.append(f"'{sub.name}' has no {', '.join(foreign)}")
+    raise click.UsageError(f"{', '.join(given)} given before '{sub.name}', which reads only the options after it: "
+                           + "; ".join(advice))
 
 
 def _batch_options(f):

@@ -24,6 +24,7 @@ def magnets_cmd(design_path: str | None, as_json: bool, out_dir: str | None) -> 
     rep = magnet_report(load_design(design_path))
     if out_dir:
         out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
         (out / "magnets.json").write_text(json.dumps(rep, indent=1) + "\n")
         fig, ax = plt.subplots(figsize=(6, 4))
         gaps_mm = [g * 1000 for g in rep["gaps_m"]]

@@ -6,6 +6,8 @@ scene), the environment, the curriculum and the study spec all read them.
 
 from __future__ import annotations
 
+import math
+
 from roach_design.core.design import Design
 from roach_design.core.errors import DesignError, OptionError
 
@@ -15,17 +17,19 @@ PAPER_BACK_START_XY_M = (-0.3, 0.0)
 
 def apply_obstacle(design: Design, obstacle: str | None, option: str = "--obstacle") -> Design:
     """``step:0.05`` (height in m) or ``slope:30`` (degrees) or ``flat`` onto a design."""
-    if not obstacle:
+    if obstacle is None:  # none given: the design's own (an empty string is a mistake, not "none")
         return design
-    kind, _, value = obstacle.partition(":")
-    if kind == "flat":
+    kind, colon, value = obstacle.partition(":")
+    if kind == "flat" and not colon:
         return design.replace(**{"arena.obstacle": "flat"})
     if kind not in ("step", "slope") or not value:
         raise OptionError(option, obstacle, "flat, step:HEIGHT_M (e.g. step:0.05) or slope:DEG (e.g. slope:30)")
     try:
         number = float(value)
     except ValueError:
-        raise OptionError(option, obstacle, "a number after the colon") from None
+        number = math.nan
+    if not math.isfinite(number):
+        raise OptionError(option, obstacle, "a finite number after the colon")
     field_name = "arena.step_height_m" if kind == "step" else "arena.slope_angle_deg"
     try:
         return design.replace(**{"arena.obstacle": kind, field_name: number})
