@@ -184,11 +184,16 @@ def load_panel(path: str | Path) -> list[tuple[str, Design]]:
     rows = data.get("design")
     if not isinstance(rows, list) or not rows:
         raise SpecError("--panel", str(path), "a file of [[design]] tables, each with a name")
-    out, errors = [], []
+    out, errors, seen = [], [], {}
     for i, row in enumerate(rows):  # every design's mistakes at once
         if not isinstance(row, dict) or not isinstance(row.get("name"), str):
             errors.append(SpecError(f"design[{i}].name", row, "a name for every design"))
             continue
+        if row["name"] in seen:  # runs pair and pool their designs by name
+            errors.append(SpecError(f"design[{i}].name", row["name"], "a name no other design of the panel has "
+                                                                      f"(design[{seen[row['name']]}] has it)"))
+            continue
+        seen[row["name"]] = i
         fields = {k: v for k, v in row.items() if k != "name"}
         with collected(errors, SpecError, f"design[{i}]."):
             out.append((row["name"], Design().replace(**fields)))

@@ -13,7 +13,7 @@ import tempfile
 import time
 import tomllib
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -425,8 +425,10 @@ def export_best(name: str, out_dir: str | Path, storage: str | None = None) -> l
     return [j[0] for j in jobs]
 
 
-def dashboard(name: str, port: int = 8080, storage: str | None = None) -> None:
-    """optuna-dashboard on the study's storage, on 127.0.0.1 only, with its artifacts."""
+def dashboard(name: str, port: int = 8080, storage: str | None = None,
+              ready: Callable[[], None] | None = None) -> None:
+    """optuna-dashboard on the study's storage, on 127.0.0.1 only, with its artifacts;
+    ``ready`` runs once the study and port are checked, just before the server starts."""
     import socket
 
     from optuna.artifacts import FileSystemArtifactStore
@@ -439,4 +441,6 @@ def dashboard(name: str, port: int = 8080, storage: str | None = None) -> None:
         except OSError as exc:
             raise StudyError("--port", port, f"a free port on 127.0.0.1 ({exc.strerror})") from None
     store = FileSystemArtifactStore(str(run_dir(name) / "artifacts"))
+    if ready:
+        ready()
     run_server(_storage(name, storage), host="127.0.0.1", port=port, artifact_store=store)

@@ -348,9 +348,16 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
                  ["study", "status", "no-such-study"], ["study", "status", "bad name!"],
                  ["study", "status", "ok", "--storage", "sqlite:///"],  # in memory: no study, ever
                  ["study", "create", "mem", "--spec", str(spec), "--storage", "sqlite:///:memory:"],
+                 ["study", "create", "new", "--spec", str(spec), "--replace-spec"],  # nothing to replace
+                 ["study", "run", "no-such-study", "--trials", "1"],
                  ["study", "export-best", "ok", "--out", str(a_file)],
                  ["study", "create", "ok", "--spec", str(spec)]):  # exists, no --load-if-exists
         _refused(args)
+    res = CliRunner().invoke(main, ["study", "dashboard", "no-such-study"])
+    assert res.exit_code == 2 and "http" not in res.output, res.output  # no server announced that never starts
+    dup = tmp_path / "dup-panel.toml"
+    dup.write_text('[[design]]\nname = "a"\n[[design]]\nname = "a"\n"magnets.cover_m" = 0.001\n')
+    _refused(["bench", "finetune", "--panel", str(dup), "--policy", str(base)])  # runs pair designs by name
     both = CliRunner().invoke(main, ["study", "run", "ok", "--trials", "2", "--workers", "2",
                                      "--sampling-workers", "2"])  # each trial process samples in itself
     assert both.exit_code == 2 and "'--sampling-workers' = 2" in both.output and "samples in itself" in both.output

@@ -15,7 +15,7 @@ from roach_design.core.errors import OptionError
 from roach_design.core.limits import SAMPLING_WORKERS
 from search.confirm import VERDICT_TEXT, p_text
 from search.report import report
-from search.study import confirm, create, dashboard, export_best, run, run_dir, status, worker
+from search.study import confirm, create, dashboard, export_best, load, run, run_dir, status, worker
 
 
 @click.group()
@@ -35,6 +35,8 @@ def study_create(name, spec_path, storage, load_if_exists, replace_spec) -> None
     The storage URL comes from --storage, else $ROACH_DESIGN_STORAGE, else a SQLite file in
     the run folder; what is saved there (storage.txt) never holds the password.
     """
+    if replace_spec and not load_if_exists:  # alone it would be ignored: a new study has no spec to replace
+        raise click.UsageError("--replace-spec replaces the spec of a study that exists: give it with --load-if-exists")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     create(name, spec_path, storage, load_if_exists, replace_spec)
     click.echo(f"study {name}: run folder {run_dir(name)}")
@@ -91,6 +93,7 @@ def study_run(name, n_trials, workers, timeout, storage, do_confirm, sampling_wo
                           f"0 or none with --workers {workers} (each trial process samples in itself)")
     sampling = SAMPLING_WORKERS if sampling_workers is None else sampling_workers
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # the progress display reports each trial
+    load(name, storage)  # a study that is not there: its error before any progress bar is drawn
     prog = _Progress(n_trials) if workers <= 1 else None
     try:
         with prog.progress if prog else contextlib.nullcontext():
@@ -193,8 +196,8 @@ def study_status(name, storage, as_json) -> None:
 @click.option("--storage", default=None)
 def study_dashboard(name, port, storage) -> None:
     """optuna-dashboard on 127.0.0.1 with the trials' artifacts."""
-    click.echo(f"optuna-dashboard for {name} on http://127.0.0.1:{port}/ (Ctrl-C to stop)")
-    dashboard(name, port, storage)
+    dashboard(name, port, storage,
+              ready=lambda: click.echo(f"optuna-dashboard for {name} on http://127.0.0.1:{port}/ (Ctrl-C to stop)"))
 
 
 @study.command("report")
