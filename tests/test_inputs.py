@@ -197,25 +197,28 @@ def test_every_broken_curriculum_is_refused(tmp_path, no_work) -> None:
         _refused(["train", "select", "--curriculum", str(f), "--out", str(tmp_path / "t")])
 
 
-def test_a_curriculum_with_several_mistakes_lists_every_one(tmp_path) -> None:
+def _curriculum_mistakes(tmp_path, text: str) -> SpecError:
     f = tmp_path / "cur.toml"
-    f.write_text('[defaults]\nhorizon_actions = "100"\n[[stage]]\nname = "a"\nmax_iterations = -1\nwings = 2\n'
-                 '[[stage]]\nreward = "r4"\n[[stage]]\nname = "c"\nkind = "x"\n[nosuch]\n')
+    f.write_text(text)
     with pytest.raises(SpecError) as err:
         load_curriculum(f)
-    assert [e.path for e in err.value.errors()] == ["nosuch", "defaults.horizon_actions", "stage[0].wings",
-                                                    "stage[0].max_iterations", "stage[1].name", "stage[2].kind"]
+    return err.value
+
+
+def test_a_curriculum_with_several_mistakes_lists_every_one(tmp_path) -> None:
+    err = _curriculum_mistakes(tmp_path, '[defaults]\nhorizon_actions = "100"\n[[stage]]\nname = "a"\n'
+                               'max_iterations = -1\nwings = 2\n[[stage]]\nreward = "r4"\n[[stage]]\nname = "c"\n'
+                               'kind = "x"\n[nosuch]\n')
+    assert [e.path for e in err.errors()] == ["nosuch", "defaults.horizon_actions", "stage[0].wings",
+                                              "stage[0].max_iterations", "stage[1].name", "stage[2].kind"]
 
 
 def test_a_stage_mistake_names_the_stage_field(tmp_path) -> None:
     """Not the Design's or the environment's field that the stage's value reached."""
-    f = tmp_path / "cur.toml"
-    f.write_text('[[stage]]\nname = "a"\nstep_height_m = 0.15\n[[stage]]\nname = "b"\nstart = "IV"\n'
-                 '[[stage]]\nname = "a"\n')
-    with pytest.raises(SpecError) as err:
-        load_curriculum(f)
-    assert [e.path for e in err.value.errors()] == ["stage[0].step_height_m", "stage[1].start", "stage[2].name"]
-    assert "0.005 to 0.08" in str(err.value)  # the Design's own range, the one the stage is held to
+    err = _curriculum_mistakes(tmp_path, '[[stage]]\nname = "a"\nstep_height_m = 0.15\n[[stage]]\nname = "b"\n'
+                               'start = "IV"\n[[stage]]\nname = "a"\n')
+    assert [e.path for e in err.errors()] == ["stage[0].step_height_m", "stage[1].start", "stage[2].name"]
+    assert "0.005 to 0.08" in str(err)  # the Design's own range, the one the stage is held to
 
 
 def test_a_spec_mistake_names_the_spec_field(tmp_path, base) -> None:
