@@ -127,9 +127,11 @@ def absolute_sqlite(url: str) -> str:
     return url.replace(path, os.path.abspath(path), 1)
 
 
-def make_storage(url: str, heartbeat_s: float | None = None) -> optuna.storages.BaseStorage:
+def make_storage(url: str, heartbeat_s: float | None = None,
+                 where: str = "--storage") -> optuna.storages.BaseStorage:
+    """``where`` names what the URL came from in an error (an option, a variable, a study's storage.txt)."""
     if sqlite_path(url) in ("", ":memory:"):
-        raise StudyError("--storage", url, "a SQLite file (sqlite:///PATH) or a server URL: an in-memory database "
+        raise StudyError(where, url, "a SQLite file (sqlite:///PATH) or a server URL: an in-memory database "
                                            "is gone, with every trial, when the command ends")
     beat = HEARTBEAT_S if heartbeat_s is None else heartbeat_s
     kwargs = {}
@@ -141,11 +143,11 @@ def make_storage(url: str, heartbeat_s: float | None = None) -> optuna.storages.
         storage = _HeartbeatStorage(url, heartbeat_interval=max(1, round(beat)), grace_period=max(2, round(3 * beat)),
                              heartbeat_stale_trial_callback=_Retry(max_retry=MAX_RETRY), **kwargs)
     except ModuleNotFoundError as exc:
-        raise StudyError("--storage", redact(url),
+        raise StudyError(where, redact(url),
                           f"a storage whose driver is installed ({exc.name} is not)") from None
     except Exception as exc:  # sqlalchemy's OperationalError and friends: unreachable, refused, bad auth
         reason = str(getattr(exc, "orig", exc)).strip().splitlines()[0] if str(exc) else type(exc).__name__
-        raise StudyError("--storage", redact(url), f"a reachable Optuna storage ({redact(reason)})") from None
+        raise StudyError(where, redact(url), f"a reachable Optuna storage ({redact(reason)})") from None
     if url.startswith("sqlite"):
         _serialize_sqlite(storage.engine)
     return storage

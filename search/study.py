@@ -66,14 +66,18 @@ def _check_name(name: str) -> None:
 
 
 def _storage(name: str, storage: str | None) -> str:
-    """--storage, else $ROACH_DESIGN_STORAGE, else the study's storage.txt (saved without
-    its password), else the SQLite file in the run folder."""
+    return _storage_from(name, storage)[0]
+
+
+def _storage_from(name: str, storage: str | None) -> tuple[str, str]:
+    """(URL, where it came from): --storage, else $ROACH_DESIGN_STORAGE, else the study's
+    storage.txt (saved without its password), else the SQLite file in the run folder."""
     if storage:
-        return storage
+        return storage, "--storage"
     if os.environ.get(STORAGE_ENV):
-        return os.environ[STORAGE_ENV]
+        return os.environ[STORAGE_ENV], f"${STORAGE_ENV}"
     pointer = run_dir(name) / "storage.txt"
-    return pointer.read_text().strip() if pointer.exists() else default_storage(name)
+    return (pointer.read_text().strip(), str(pointer)) if pointer.exists() else (default_storage(name), "--storage")
 
 
 def _write_private(path: Path, text: str) -> None:
@@ -85,12 +89,16 @@ def _write_private(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def _check_database(url: str) -> None:
-    """A missing SQLite file is an error: opening it would silently make a new, empty study."""
+def _check_database(url: str, where: str = "--storage") -> None:
+    """A missing or empty SQLite file is an error: opening it would silently write a new,
+    empty study's tables into it."""
     path = sqlite_path(url)
     if path and path != ":memory:" and not Path(path).is_file():
-        raise StudyError("--storage", url, f"an existing study database ({path} is missing; 'study create' "
-                                           "makes a new study)")
+        raise StudyError(where, url, f"an existing study database ({path} is missing; 'study create' "
+                                     "makes a new study)")
+    if path and path != ":memory:" and Path(path).stat().st_size == 0:
+        raise StudyError(where, url, f"a study database ({path} is empty, 0 bytes: no study 'study create' made; "
+                                     "left as it is)")
 
 
 def spec_diff(old: str, new: str) -> list[str]:
@@ -181,11 +189,11 @@ def set_metric_names(study: optuna.Study, spec: StudySpec) -> None:
 
 def load(name: str, storage: str | None = None, heartbeat_s: float | None = None) -> tuple[optuna.Study, StudySpec]:
     _check_name(name)
-    url = _storage(name, storage)
+    url, where = _storage_from(name, storage)
     if storage is None and not os.environ.get(STORAGE_ENV) and not (run_dir(name) / "storage.txt").exists():
         raise StudyError("NAME", name, f"an existing study (no run folder {run_dir(name)}; 'study create' first)")
-    _check_database(url)
-    store = make_storage(url, heartbeat_s)
+    _check_database(url, where)
+    store = make_storage(url, heartbeat_s, where)
     if name not in {s.study_name for s in optuna.get_all_study_summaries(storage=store)}:
         raise StudyError("NAME", name, f"an existing study in {redact(url)} (create it with 'study create')")
     study0 = optuna.load_study(study_name=name, storage=store)

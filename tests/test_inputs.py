@@ -385,6 +385,13 @@ def test_a_deleted_study_database_is_an_error_not_a_new_study(tmp_path, base, mo
     db.unlink()
     res = CliRunner().invoke(main, ["study", "status", "gone"])
     assert res.exit_code == 2 and "missing" in res.output and not db.exists()
+    db.write_bytes(b"")  # an empty file: refused and left empty, not given a new study's tables
+    res = CliRunner().invoke(main, ["study", "status", "gone"])
+    assert res.exit_code == 2 and "0 bytes" in res.output and db.stat().st_size == 0, res.output
+    pointer = tmp_path / "runs" / "studies" / "gone" / "storage.txt"  # a URL the user wrote there by hand
+    pointer.write_text("postgresql://nobody@127.0.0.1:1/none\n")
+    res = CliRunner().invoke(main, ["study", "status", "gone"])
+    assert res.exit_code == 2 and f"'{pointer}'" in res.output and "--storage" not in res.output, res.output
 
 
 def test_load_if_exists_with_another_spec_is_refused_with_a_diff(tmp_path, base, monkeypatch) -> None:
