@@ -291,12 +291,15 @@ def _worker_main(name: str, storage: str | None, n_trials: int, timeout: float |
 def run(name: str, n_trials: int, workers: int = 1, timeout: float | None = None, storage: str | None = None,
         progress: Any = None, sampling_workers: int = SAMPLING_WORKERS) -> optuna.Study:
     """Run trials. One worker: trials in turn, each sampling on both cores. K workers: K
-    processes, each running whole trials in-process, sharing the study's storage."""
+    processes, each running whole trials in-process, sharing the study's storage.
+    ``progress`` (one worker) is a context (its display, entered once the study is found)
+    with ``on_stage`` and ``on_trial``."""
     study, _ = load(name, storage)  # fail early on a bad name or storage
     if workers <= 1:
         callbacks = [progress.on_trial] if progress else []
-        _optimize(name, storage, n_trials, timeout, sampling_workers, "main",
-                  progress.on_stage if progress else None, callbacks)
+        with progress or contextlib.nullcontext():
+            _optimize(name, storage, n_trials, timeout, sampling_workers, "main",
+                      progress.on_stage if progress else None, callbacks)
     else:
         ctx = mp.get_context("spawn")
         shares = [n_trials // workers + (1 if i < n_trials % workers else 0) for i in range(workers)]

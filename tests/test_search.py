@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import subprocess
@@ -336,7 +337,7 @@ def test_an_error_after_a_trial_was_told_is_not_mistaken_for_a_take_over(tiny_st
     process's own: it propagates, and the told trial keeps its rows and its state."""
     studies.create("told", tiny_study)
 
-    class Progress:
+    class Progress(contextlib.nullcontext):  # a display that draws nothing
         def on_stage(self, number: int, stage: str) -> None:
             pass
 

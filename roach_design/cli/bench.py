@@ -31,8 +31,9 @@ from roach_design.bench import (
     pool_draws,
 )
 from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS, finetune_max_kl_option
+from roach_design.core import checks
 from roach_design.core.errors import OptionError
-from roach_design.core.limits import SAMPLING_WORKERS
+from roach_design.core.limits import MAX_BATCH_ACTIONS, MAX_EPISODES, MAX_ITERATIONS, MAX_SEED, SAMPLING_WORKERS
 from roach_design.core.machine import machine
 from search.spec import load_spec
 
@@ -194,9 +195,7 @@ def _read_runs(paths: list[str], where: str) -> list[dict]:
         if not (shaped and isinstance(run.get("finetune"), dict)):
             raise OptionError(where, path, "the JSON object 'bench finetune --json' prints, with its "
                               f"'designs' list and 'finetune' task (this file holds a {type(run).__name__})")
-        if mistake := _run_mistake(run):  # a hand-edited run: the field by its file, as the pooling names them
-            field, value, allowed = mistake
-            raise OptionError(f"{path}: {field}", value, f"{allowed}, as 'bench finetune --json' writes it")
+        _check_run(path, run)
         runs.append(run)
     return runs
 
@@ -206,31 +205,32 @@ def _budget(f: dict) -> str:
     return f"seed {f['seed']}, {kl}, {f['iterations']} x {f['batch_actions']}"
 
 
-def _is(v: object, kind: type | tuple[type, ...]) -> bool:
-    return isinstance(v, kind) and not isinstance(v, bool)
+def _check_run(path: str, run: dict) -> None:
+    """What the readers rely on, field by field, so a hand-edited run is refused by the
+    field (named under its file, as the pooling names them) and not met as a traceback."""
+    def at(field: str) -> str:
+        return f"{path}: {field}"
 
-
-def _run_mistake(run: dict) -> tuple[str, object, str] | None:
-    """The first field the readers rely on that a run lacks or holds wrongly: (field, value, what is allowed)."""
-    for key, kind, allowed in (("policy", str, "a policy folder"), ("seed", int, "an integer"),
-                               ("episodes", int, "an integer")):
-        if not _is(run.get(key), kind):
-            return key, run.get(key), allowed
+    checks.text(at("policy"), run.get("policy"), error=OptionError)
+    checks.integer(at("seed"), run.get("seed"), 0, MAX_SEED, OptionError)
+    episodes = checks.integer(at("episodes"), run.get("episodes"), 1, MAX_EPISODES, OptionError)
     f = run["finetune"]
-    for key in ("seed", "max_kl", "iterations", "batch_actions"):  # max_kl: absent from runs made before it was one
-        if not _is(f.get(key), (int, float)) and (key != "max_kl" or key in f):
-            return f"finetune.{key}", f.get(key), "a number"
+    checks.integer(at("finetune.seed"), f.get("seed"), 0, MAX_SEED, OptionError)
+    checks.integer(at("finetune.iterations"), f.get("iterations"), 0, MAX_ITERATIONS, OptionError)
+    checks.integer(at("finetune.batch_actions"), f.get("batch_actions"), 1, MAX_BATCH_ACTIONS, OptionError)
+    if "max_kl" in f:  # absent from runs made before the fine-tune had a trust region of its own
+        checks.number(at("finetune.max_kl"), f["max_kl"], 0.0, 1.0, low_open=True, error=OptionError)
     for i, d in enumerate(run["designs"]):
         if not (isinstance(d, dict) and isinstance(d.get("design"), str)):
-            return f"designs[{i}]", d, "an object with its 'design' name"
+            raise OptionError(at(f"designs[{i}]"), d, "an object with its 'design' name")
         for key in ("zero_shot", "fine_tuned", "difference"):  # the rates, where written (outcomes suffice)
-            if key in d and not _is(d[key], (int, float)):
-                return f"designs.{d['design']}.{key}", d[key], "a number"
+            if key in d:
+                checks.number(at(f"designs.{d['design']}.{key}"), d[key], -1.0, 1.0, error=OptionError)
         for key in ("zero_shot_outcomes", "fine_tuned_outcomes"):
             v = d.get(key)
-            if v is not None and not (isinstance(v, str) and len(v) == run["episodes"] and set(v) <= {"0", "1"}):
-                return f"designs.{d['design']}.{key}", v, f"a string of {run['episodes']} 0s and 1s (one an episode)"
-    return None
+            if v is not None and not (isinstance(v, str) and len(v) == episodes and set(v) <= {"0", "1"}):
+                raise OptionError(at(f"designs.{d['design']}.{key}"), v,
+                                  f"a string of {episodes} 0s and 1s, one an episode")
 
 
 @bench.command("compare")

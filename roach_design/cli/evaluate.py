@@ -59,10 +59,6 @@ def evaluate_cmd(ctx, policy_dir, controller, design_path, scenario, obstacle, s
     if ctx.invoked_subcommand is not None:
         _refuse_group_options(ctx)
         return
-    if scenario != "I" and (start_x is not None or start_y is not None):
-        raise click.BadParameter(f"{start_x if start_x is not None else start_y}: only with --scenario I (the other "
-                                 "scenarios start where the paper puts them)",
-                                 param_hint="'--start-x'" if start_x is not None else "'--start-y'")
     design = load_design(design_path, obstacle)
     actor = load_actor(policy_dir, controller)
     start_xy = None

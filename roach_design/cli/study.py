@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import sys
 
@@ -15,7 +14,7 @@ from roach_design.core.errors import OptionError
 from roach_design.core.limits import SAMPLING_WORKERS
 from search.confirm import VERDICT_TEXT, p_text
 from search.report import report
-from search.study import confirm, create, dashboard, export_best, load, run, run_dir, status, worker
+from search.study import confirm, create, dashboard, export_best, run, run_dir, status, worker
 
 
 @click.group()
@@ -50,6 +49,13 @@ class _Progress:
                                  TimeElapsedColumn(), transient=False)
         self.task = self.progress.add_task("starting", total=total)
         self.best = "best: -"
+
+    def __enter__(self) -> _Progress:  # drawn only once the study is found (search.study.run enters it)
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.progress.__exit__(*exc)
 
     def on_stage(self, number: int, stage: str) -> None:
         self.progress.update(self.task, description=f"trial {number}: {stage:<9}  {self.best}")
@@ -93,11 +99,9 @@ def study_run(name, n_trials, workers, timeout, storage, do_confirm, sampling_wo
                           f"0 or none with --workers {workers} (each trial process samples in itself)")
     sampling = SAMPLING_WORKERS if sampling_workers is None else sampling_workers
     optuna.logging.set_verbosity(optuna.logging.ERROR)  # the progress display reports each trial
-    load(name, storage)  # a study that is not there: its error before any progress bar is drawn
     prog = _Progress(n_trials) if workers <= 1 else None
     try:
-        with prog.progress if prog else contextlib.nullcontext():
-            run(name, n_trials, workers, timeout, storage, prog, sampling)
+        run(name, n_trials, workers, timeout, storage, prog, sampling)
         if do_confirm:
             _confirm(name, storage, sampling)
     except KeyboardInterrupt:

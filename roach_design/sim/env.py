@@ -224,9 +224,13 @@ def check_start(design: Design, config: EnvConfig) -> None:
     Called before any episode runs (and again by the env), so that overlapping robots
     are refused rather than counted as an instant success.
     """
-    if config.start != "I":
-        return
     x2, y2 = config.back_start_xy_m
+    if config.start not in ("I", MIX):  # only primitive I's episodes read it: another task would ignore it
+        if (x2, y2) != PAPER_BACK_START_XY_M:
+            option, v = ("--start-x", x2) if x2 != PAPER_BACK_START_XY_M[0] else ("--start-y", y2)
+            raise OptionError(option, v, f"only with --scenario I (this task's start, '{config.start}', puts the "
+                                         "robots where the paper does)")
+        return
     n, r, a = config.start_noise_m, design.robot, design.arena
     for option, v in (("--start-x", x2), ("--start-y", y2)):
         if not math.isfinite(v):
