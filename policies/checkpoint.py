@@ -116,8 +116,15 @@ def _arrays(d: Path, option: str) -> dict[str, np.ndarray]:
         with np.load(d / WEIGHTS, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
     except Exception as exc:  # zero bytes (EOFError), truncated (BadZipFile), garbage, pickled objects
-        raise CheckpointError(option, str(d / WEIGHTS),
-                              f"a complete weights archive ({type(exc).__name__}: {exc or 'empty file'})") from None
+        raise CheckpointError(option, str(d / WEIGHTS), f"a complete weights archive ({_unreadable(exc)})") from None
+
+
+def _unreadable(exc: Exception) -> str:
+    """Why an archive did not load, in our words: numpy's own message on pickled data tells the
+    reader to load it unsafely, which no option here does (no pickled code is ever run)."""
+    if "pickle" in str(exc):
+        return "it holds pickled Python objects or is not an .npz file, and pickles are never loaded"
+    return f"{type(exc).__name__}: {exc or 'empty file'}"
 
 
 def widened(algo: TRPO) -> TRPO:

@@ -140,6 +140,9 @@ def _broken_checkpoints(tmp_path, base) -> dict[str, str]:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     cases["nan-weights"] = (buf.getvalue(), meta)
+    buf = io.BytesIO()
+    np.savez(buf, **{**arrays, "policy.log_std": np.array([object()])})  # needs pickle to load
+    cases["pickled-npz"] = (buf.getvalue(), meta)
     for name, (weights, meta_text) in cases.items():
         d = tmp_path / "ck" / name
         d.mkdir(parents=True)
@@ -157,12 +160,13 @@ def _broken_checkpoints(tmp_path, base) -> dict[str, str]:
     return out
 
 
-def _refused(args: list[str]) -> None:
+def _refused(args: list[str]) -> str:
     res = CliRunner().invoke(main, args)
     assert res.exit_code == 2, f"{args}: exit {res.exit_code}\n{res.output}\n{res.exception!r}"
     assert isinstance(res.exception, SystemExit), f"{args}: {res.exception!r}"
     assert "error" in res.output.lower(), f"{args}: {res.output}"
     assert "Traceback" not in res.output
+    return res.output
 
 
 def test_every_broken_design_file_is_refused_by_every_command(tmp_path, base, no_work) -> None:
@@ -294,7 +298,8 @@ def test_a_misspelt_key_is_answered_with_its_likely_fix(tmp_path, base) -> None:
 def test_every_broken_checkpoint_is_refused(tmp_path, base, no_work, monkeypatch) -> None:
     monkeypatch.setenv("ROACH_DESIGN_RUNS", str(tmp_path / "runs"))
     for name, ck in _broken_checkpoints(tmp_path, base).items():
-        _refused(["evaluate", "--policy", ck, "--episodes", "1"])
+        said = _refused(["evaluate", "--policy", ck, "--episodes", "1"])
+        assert "allow_pickle" not in said and "unsafe" not in said, (name, said)  # numpy's advice fits no option here
         _refused(["render", "--policy", ck, "--out", str(tmp_path / "r.png")])
         _refused(["train", "finetune", "--policy", ck, "--out", str(tmp_path / "ft")])
         _refused(["train", "select", "--out", ck])
