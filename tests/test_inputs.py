@@ -274,6 +274,15 @@ def test_a_relative_sqlite_path_is_kept_absolute(tmp_path, base, monkeypatch) ->
     assert CliRunner().invoke(main, ["study", "status", "rel"]).exit_code == 0
 
 
+def test_a_default_file_missing_from_another_folder_names_that_folder(tmp_path, no_work, monkeypatch) -> None:
+    """The studies/*.toml defaults exist at the repository root only: from elsewhere the
+    error says which folder the path the user never typed was read from."""
+    monkeypatch.chdir(tmp_path)
+    for args in (["bench", "finetune", "--episodes", "1"], ["bench", "trial"]):
+        said = _refused(args)
+        assert f"read from the current folder, {tmp_path}" in said, said
+
+
 def test_a_misspelt_key_is_answered_with_its_likely_fix(tmp_path, base) -> None:
     """A typo is the usual unknown key: the message names the nearest known one before the long list,
     and a key like no known one gets the list alone."""

@@ -222,8 +222,9 @@ def read_text(path: str | Path, option: str, error: type[UserError] = OptionErro
     p = Path(path)
     try:
         return p.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise error(option, str(p), "an existing file") from None
+    except FileNotFoundError:  # a relative path (a default such as studies/panel.toml) names its folder
+        where = "" if p.is_absolute() else f" (a relative path is read from the current folder, {Path.cwd()})"
+        raise error(option, str(p), f"an existing file{where}") from None
     except OSError as exc:  # a folder, no permission, an I/O error
         raise error(option, str(p), f"a readable file ({exc.strerror or exc})") from None
     except UnicodeDecodeError:
