@@ -148,9 +148,12 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
         raw = {**base, **_checked(f"stage[{i}]", {k: v for k, v in own.items() if k in known}, mistakes)}
         mistakes += _stage_mistakes(i, raw, seen)
         seen.append(raw.get("name"))
-        if not mistakes:
-            with collected(mistakes):  # what needs the stage whole: its first mistake
-                stages.append(_stage(i, raw))
+        if "name" in raw:  # what needs the stage whole, read from the fields that passed alone
+            alone = len(mistakes)
+            with collected(mistakes):
+                stage = _stage(i, raw)
+                if not alone:
+                    stages.append(stage)
         errors += mistakes
     raise_all(errors)
     if not stages:
@@ -181,12 +184,15 @@ def _stage(i: int, raw: dict) -> Stage:
     stage = Stage(**raw)
     if stage.kind not in ("trpo", "imitate"):
         raise SpecError(f"stage[{i}].kind", stage.kind, "trpo or imitate")
-    try:  # the arena the stage sets, and its start, reward and physics draws
-        stage.design(Design())
-        stage.env_config()
-    except UserError as exc:  # named as the stage's own fields, not the Design's or EnvConfig's
+    found: list[UserError] = []
+    for whole in (lambda: stage.design(Design()), stage.env_config):  # its arena; its start, reward, draws
+        try:
+            whole()
+        except UserError as exc:
+            found += exc.errors()
+    if found:  # named as the stage's own fields, not the Design's or EnvConfig's
         raise combine([SpecError(f"stage[{i}].{e.path.removeprefix('arena.')}", e.value, e.allowed)
-                       for e in exc.errors()]) from None
+                       for e in found])
     for field_name in ("imitation_obstacles", "design_obstacles"):
         for obstacle in getattr(stage, field_name):
             apply_obstacle(Design(), obstacle, option=f"stage[{i}].{field_name}")

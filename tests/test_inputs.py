@@ -219,9 +219,10 @@ def test_a_curriculum_with_several_mistakes_lists_every_one(tmp_path) -> None:
 
 def test_a_stage_mistake_names_the_stage_field(tmp_path) -> None:
     """Not the Design's or the environment's field that the stage's value reached."""
-    err = _curriculum_mistakes(tmp_path, '[[stage]]\nname = "a"\nstep_height_m = 0.15\n[[stage]]\nname = "b"\n'
-                               'start = "IV"\n[[stage]]\nname = "a"\n')
-    assert [e.path for e in err.errors()] == ["stage[0].step_height_m", "stage[1].start", "stage[2].name"]
+    err = _curriculum_mistakes(tmp_path, '[[stage]]\nname = "a"\nstep_height_m = 0.15\nreward = "r9"\n'
+                               '[[stage]]\nname = "b"\nstart = "IV"\nreward = "r9"\n[[stage]]\nname = "a"\n')
+    assert [e.path for e in err.errors()] == ["stage[0].step_height_m", "stage[0].reward", "stage[1].start",
+                                              "stage[1].reward", "stage[2].name"]  # each stage's every mistake
     assert "0.005 to 0.08" in str(err)  # the Design's own range, the one the stage is held to
 
 

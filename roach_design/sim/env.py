@@ -175,22 +175,26 @@ class EnvConfig:
     randomize: tuple[tuple[str, float, float], ...] = ()  # (name in RANDOMIZABLE, low, high) per episode
 
     def __post_init__(self) -> None:
+        """Every independent mistake at once, so a curriculum stage lists all of its own."""
+        errors: list[OptionError] = []
         for name, lo, hi in self.randomize:
             if allowed := randomize_mistake(name, lo, hi):
-                raise OptionError(f"randomize.{name}", [lo, hi], allowed)
+                errors.append(OptionError(f"randomize.{name}", [lo, hi], allowed))
         lo, hi = self.iii_overhang_m
         if not (0.0 <= lo <= hi <= 0.05):
-            raise OptionError("iii_overhang_m", list(self.iii_overhang_m), "[low, high], 0 <= low <= high <= 0.05 m")
+            errors.append(OptionError("iii_overhang_m", list(self.iii_overhang_m),
+                                      "[low, high], 0 <= low <= high <= 0.05 m"))
         if self.start not in (*STARTS, MIX):
-            raise OptionError("start", self.start, f"one of {', '.join((*STARTS, MIX))}")
+            errors.append(OptionError("start", self.start, f"one of {', '.join((*STARTS, MIX))}"))
         w = self.mix_weights
         if w and not (len(w) == len(STARTS) and all(math.isfinite(x) and x >= 0 for x in w) and sum(w) > 0):
-            raise OptionError("mix_weights", list(w), f"{len(STARTS)} weights >= 0 for the starts "
-                              f"{', '.join(STARTS)}, not all 0 (empty: equally often)")
+            errors.append(OptionError("mix_weights", list(w), f"{len(STARTS)} weights >= 0 for the starts "
+                                      f"{', '.join(STARTS)}, not all 0 (empty: equally often)"))
         if self.reward not in REWARD_TERMS:
-            raise OptionError("reward", self.reward, f"one of {', '.join(REWARD_TERMS)}")
+            errors.append(OptionError("reward", self.reward, f"one of {', '.join(REWARD_TERMS)}"))
         if self.horizon_actions < 1:
-            raise OptionError("horizon_actions", self.horizon_actions, "at least 1")
+            errors.append(OptionError("horizon_actions", self.horizon_actions, "at least 1"))
+        raise_all(errors)
 
     @property
     def enabled_terms(self) -> tuple[str, ...]:
