@@ -124,7 +124,8 @@ def absolute_sqlite(url: str) -> str:
     path = sqlite_path(url)
     if not path or path == ":memory:" or os.path.isabs(path):
         return url
-    return url.replace(path, os.path.abspath(path), 1)
+    start = url.index(":///") + 4  # the path follows the scheme; it may also be part of it ("sqlite:///ite")
+    return url[:start] + os.path.abspath(path) + url[start + len(path):]
 
 
 def make_storage(url: str, heartbeat_s: float | None = None,

@@ -93,10 +93,12 @@ def _check_database(url: str, where: str = "--storage") -> None:
     """A missing or empty SQLite file is an error: opening it would silently write a new,
     empty study's tables into it."""
     path = sqlite_path(url)
-    if path and path != ":memory:" and not Path(path).is_file():
+    if not path or path == ":memory:":  # a server, or in-memory (which make_storage refuses)
+        return
+    if not Path(path).is_file():
         raise StudyError(where, url, f"an existing study database ({path} is missing; 'study create' "
                                      "makes a new study)")
-    if path and path != ":memory:" and Path(path).stat().st_size == 0:
+    if Path(path).stat().st_size == 0:
         raise StudyError(where, url, f"a study database ({path} is empty, 0 bytes: no study 'study create' made; "
                                      "left as it is)")
 

@@ -31,6 +31,7 @@ from roach_design.sim import env as env_module
 from roach_design.sim import sampling
 from roach_design.sim.env import ACT_DIM, OBS_DIM
 from search.spec import load_spec
+from search.storage import absolute_sqlite
 
 GARBAGE = bytes(range(256)) * 8
 PANEL = Path(__file__).resolve().parents[1] / "studies" / "panel.toml"
@@ -273,6 +274,8 @@ def test_a_relative_sqlite_path_is_kept_absolute(tmp_path, base, monkeypatch) ->
         f"sqlite:///{tmp_path / 'here' / 'rel.db'}"
     monkeypatch.chdir(tmp_path)
     assert CliRunner().invoke(main, ["study", "status", "rel"]).exit_code == 0
+    for name in ("ite", "lite", "sql"):  # a file name that is also part of the scheme stays the file's
+        assert absolute_sqlite(f"sqlite:///{name}?timeout=5") == f"sqlite:///{tmp_path / name}?timeout=5"
 
 
 def test_a_default_file_missing_from_another_folder_names_that_folder(tmp_path, no_work, monkeypatch) -> None:
