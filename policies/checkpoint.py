@@ -193,7 +193,7 @@ def check(directory: str | Path, option: str = "--policy") -> dict[str, Any]:
     return load(directory, option=option)[1]
 
 
-def load_actor(directory: str | Path, deterministic: bool = True) -> PolicySnapshot:
+def load_actor(directory: str | Path, deterministic: bool = True, option: str = "--policy") -> PolicySnapshot:
     """The deterministic policy of a checkpoint, checked against the environment's sizes."""
-    algo, _ = load(directory)
+    algo, _ = load(directory, option=option)
     return algo.actor(deterministic=deterministic)

@@ -19,6 +19,7 @@ from point_mass import PointMass
 from policies import checkpoint
 from policies.trpo import TRPO
 from roach_design.core.design import Design
+from roach_design.core.errors import CheckpointError
 from roach_design.evaluation.evaluate import (
     TABLE_OBSTACLES,
     evaluate,
@@ -28,6 +29,7 @@ from roach_design.evaluation.evaluate import (
     write_result,
 )
 from roach_design.evaluation.stats import wilson_interval
+from roach_design.sim.env import ACT_DIM, OBS_DIM
 from roach_design.sim.sampling import Path as Episode
 from roach_design.sim.scripted import ScriptedClimber
 from search.spec import load_spec
@@ -516,3 +518,28 @@ def test_an_interval_over_draws_is_never_narrower_than_the_draws_own_episodes(tm
         files[-1].write_text(json.dumps(run))
     text = CliRunner().invoke(main, ["bench", "draws", *map(str, files)]).output
     assert "below the draws' own episode noise" in text, text
+
+
+def test_select_stage_keeps_a_stage_and_refuses_a_broken_one_before_any_episode(tmp_path, monkeypatch) -> None:
+    """The selected stage's weights become the folder's checkpoint, with every score recorded;
+    a broken stage checkpoint is named before any stage is evaluated."""
+    from policies.curriculum import load_curriculum
+    from roach_design.evaluation import selection
+
+    out = tmp_path / "run"
+    for seed, name in ((0, "a"), (1, "b")):
+        torch.manual_seed(seed)
+        checkpoint.save(TRPO(OBS_DIM, ACT_DIM), out / "stages" / name)
+    checkpoint.save(TRPO(OBS_DIM, ACT_DIM), out)
+    res = selection.select_stage(out, load_curriculum(), episodes=2, workers=0)
+    assert set(res["scores"]) == {"a", "b"} and res["selected"] in ("a", "b")
+    meta = checkpoint.read_meta(out)
+    assert meta["selected_stage"] == res["selected"] and meta["curriculum_complete"]
+    assert json.loads((out / "stages" / "validation.json").read_text())["selected"] == res["selected"]
+    with np.load(out / checkpoint.WEIGHTS) as kept, np.load(out / "stages" / res["selected"] / checkpoint.WEIGHTS) as s:
+        assert all(np.array_equal(kept[k], s[k]) for k in s.files)
+
+    (out / "stages" / "b" / checkpoint.WEIGHTS).write_bytes(b"")
+    monkeypatch.setattr(selection, "evaluate", lambda *a, **k: pytest.fail("an episode ran before the check"))
+    with pytest.raises(CheckpointError, match=r"'--out' = '.*stages/b/weights.npz'"):
+        selection.select_stage(out, load_curriculum(), episodes=2, workers=0)

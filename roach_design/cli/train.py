@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 from rich.console import Console
 
-from policies.checkpoint import META, check, read_meta
+from policies.checkpoint import check, read_meta
 from policies.curriculum import check_stage_name, load_curriculum, with_iterations
 from policies.finetune import FineTuneTask, fine_tune
 from policies.train import train_base
@@ -108,13 +108,7 @@ def train_select_cmd(out_dir, curriculum, episodes, workers) -> None:
     """Keep the stage whose policy climbs best on validation episodes (run by train base)."""
     stages = load_curriculum(curriculum)
     check(out_dir, "--out")
-    found = sorted(p for p in (Path(out_dir) / "stages").glob("*") if (p / META).is_file())
-    if not found:
-        raise OptionError("--out", out_dir, "a train base folder, whose stages/ holds each finished stage's checkpoint "
-                                            "(this is a checkpoint without them, e.g. a copy or a fine-tune)")
-    for stage_dir in found:
-        check(stage_dir, "--out")
-    res = select_stage(out_dir, stages, episodes=episodes, workers=workers)
+    res = select_stage(out_dir, stages, episodes=episodes, workers=workers)  # checks every stage before any work
     for name, score in res["scores"].items():
         click.echo(f"{name:<32} {score['success_rate']:6.1%}" + ("  <- selected" if name == res["selected"] else ""))
 

@@ -11,7 +11,9 @@ from typing import Any
 
 from policies import checkpoint
 from policies.curriculum import Stage, load_curriculum
+from policies.networks import PolicySnapshot
 from roach_design.core.design import Design
+from roach_design.core.errors import CheckpointError
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.evaluation.evaluate import evaluate
 from roach_design.sim.sampling import Sampler
@@ -30,15 +32,15 @@ def select_stage(out_dir: str | Path, stages: list[Stage] | None = None, base_de
     does not resume from it); ``stages/validation.json`` records every stage's score.
     """
     out = Path(out_dir)
-    names = sorted(p.name for p in (out / "stages").iterdir() if (p / checkpoint.META).exists())
+    actors = stage_actors(out)  # every stage's checkpoint read before any episode runs
+    names = list(actors)
     stages = stages or load_curriculum()
     final = stages[-1]
     design = final.design(base_design or Design())
     scores = {}
     with Sampler(design, final.env_config(), n_workers=workers) as sampler:
         for name in names:
-            actor = checkpoint.load_actor(out / "stages" / name)
-            res = evaluate(actor, design, "full", episodes, seed, 30.0, sampler=sampler)
+            res = evaluate(actors[name], design, "full", episodes, seed, 30.0, sampler=sampler)
             scores[name] = {"success_rate": res.summary["success_rate"], "ci95": res.summary["success_ci95"]}
     best = max(names, key=lambda n: (scores[n]["success_rate"], names.index(n)))
     last = checkpoint.read_meta(out)
@@ -48,3 +50,15 @@ def select_stage(out_dir: str | Path, stages: list[Stage] | None = None, base_de
                                 "curriculum_iterations": last.get("curriculum_iterations", last["iteration"])})
     (out / "stages" / "validation.json").write_text(json.dumps({"selected": best, "scores": scores}, indent=2) + "\n")
     return {"selected": best, "scores": scores}
+
+
+def stage_actors(out_dir: str | Path, option: str = "--out") -> dict[str, PolicySnapshot]:
+    """Each finished stage's deterministic policy by name; a folder without stages/ (a copy of
+    a checkpoint, a fine-tune) or a broken stage checkpoint is refused as ``option``."""
+    out = Path(out_dir)
+    found = sorted(p for p in (out / "stages").glob("*") if (p / checkpoint.META).is_file())
+    if not found:
+        raise CheckpointError(option, str(out), "a train base folder, whose stages/ holds each finished stage's "
+                                                "checkpoint (this is a checkpoint without them, e.g. a copy or a "
+                                                "fine-tune)")
+    return {p.name: checkpoint.load_actor(p, option=option) for p in found}
