@@ -16,6 +16,7 @@ import torch
 
 from policies.networks import PolicySnapshot
 from policies.trpo import TRPO, TRPOConfig
+from roach_design.core.design import relative_note
 from roach_design.core.errors import CheckpointError
 from roach_design.core.machine import machine
 from roach_design.sim.env import ACT_DIM
@@ -94,7 +95,8 @@ def read_meta(directory: str | Path, option: str = "--policy") -> dict[str, Any]
     """The checkpoint's metadata, with its format and sizes checked; a clear error otherwise."""
     d = Path(directory)
     if not (d / META).is_file() or not (d / WEIGHTS).is_file():
-        raise CheckpointError(option, str(d), f"a checkpoint folder holding {META} and {WEIGHTS}")
+        where = relative_note(d) if not d.exists() else ""
+        raise CheckpointError(option, str(d), f"a checkpoint folder holding {META} and {WEIGHTS}{where}")
     try:
         meta = json.loads((d / META).read_bytes().decode("utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:

@@ -279,10 +279,12 @@ def test_a_relative_sqlite_path_is_kept_absolute(tmp_path, base, monkeypatch) ->
 
 
 def test_a_default_file_missing_from_another_folder_names_that_folder(tmp_path, no_work, monkeypatch) -> None:
-    """The studies/*.toml defaults exist at the repository root only: from elsewhere the
+    """The studies/*.toml and policies/base defaults exist at the repository root only: from elsewhere the
     error says which folder the path the user never typed was read from."""
     monkeypatch.chdir(tmp_path)
-    for args in (["bench", "finetune", "--episodes", "1"], ["bench", "trial"]):
+    panel = str(Path(__file__).resolve().parents[1] / "studies" / "panel.toml")
+    for args in (["bench", "finetune", "--episodes", "1"], ["bench", "trial"],
+                 ["bench", "finetune", "--panel", panel, "--episodes", "1"]):  # the default policies/base
         said = _refused(args)
         assert f"read from the current folder, {tmp_path}" in said, said
 

@@ -217,14 +217,19 @@ def _not_a_section(key: str, value: Any) -> str:
             + ("; [[design]] tables make a panel file, read by 'bench finetune --panel'" if panel else ""))
 
 
+def relative_note(path: str | Path) -> str:
+    """Where a missing relative path was looked for: a default such as studies/panel.toml or
+    policies/base is relative, so run from another folder it names that folder."""
+    return "" if Path(path).is_absolute() else f" (a relative path is read from the current folder, {Path.cwd()})"
+
+
 def read_text(path: str | Path, option: str, error: type[UserError] = OptionError) -> str:
     """A UTF-8 text file; missing, unreadable or binary is an ``error`` naming ``option``."""
     p = Path(path)
     try:
         return p.read_bytes().decode("utf-8")
-    except FileNotFoundError:  # a relative path (a default such as studies/panel.toml) names its folder
-        where = "" if p.is_absolute() else f" (a relative path is read from the current folder, {Path.cwd()})"
-        raise error(option, str(p), f"an existing file{where}") from None
+    except FileNotFoundError:
+        raise error(option, str(p), f"an existing file{relative_note(p)}") from None
     except OSError as exc:  # a folder, no permission, an I/O error
         raise error(option, str(p), f"a readable file ({exc.strerror or exc})") from None
     except UnicodeDecodeError:
