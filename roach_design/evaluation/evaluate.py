@@ -44,7 +44,9 @@ class EvalResult:
 
 
 def goal_state(scenario: str) -> str:
-    """Primitive I's goal is alignment (magnets active, as the paper); the others' is the top."""
+    """Primitive I's goal is alignment, the others' the top. The paper counts primitive I done when
+    its magnets are active, and they switch on exactly at r_align's condition (back robot behind,
+    faces within 3 cm); ours are physical and pull from further, so either counts (``Outcome.ALIGNED``)."""
     return str(Outcome.ALIGNED) if scenario == "I" else str(Outcome.SUCCESS)
 
 
@@ -123,8 +125,9 @@ def summarize(paths: list[Path], scenario: str = "full") -> dict[str, Any]:
         "success_ci95": [lo, hi],
         "outcome_fractions": {s: outcomes.get(s, 0) / n if n else 0.0 for s in STATES},
         "outcome_counts": {s: outcomes.get(s, 0) for s in STATES},
-        # episodes that met their horizon in a state that is not absorbing: they made no exit
-        # from it, so the transition probabilities below leave them out
+        # episodes that ended in a state that is not absorbing (at their horizon, or stopped as
+        # numerically unstable: see "terminations"): they made no exit from it, so the
+        # transition probabilities below leave them out
         "unresolved": sum(c for s, c in outcomes.items() if s not in {str(a) for a in ABSORBING}),
         "transitions": [
             {"from": a, "to": b, "count": c, "probability": c / leaving[a], "ci95": ci95(a, b)}
@@ -223,6 +226,8 @@ TABLE_ROWS = [("Aligned", "Flip Over"), ("Aligned", "Lateral"), ("Aligned", "Pit
               ("Pitched Up", "Success")]
 PAPER_TABLE = {  # Table 4.1, columns in TABLE_OBSTACLES order; None where the paper has "-"
     ("Aligned", "Flip Over"): [None, None, None, 0.007, None, 0.022, 0.032, 0.0585],
+    # the paper prints 1 for the 4 cm step, whose column then sums to 2 (0.022 + 0.978 already
+    # make 1): a typo, kept as printed and marked in the table (PAPER_TYPOS)
     ("Aligned", "Lateral"): [0.014, 0.029, 0.023, 0.034, 0.0045, 1, 0.016, None],
     ("Aligned", "Pitched Up"): [None, 0.971, 0.977, 0.959, 0.9955, 0.978, 0.952, 0.9415],
     ("Aligned", "Success"): [0.986, None, None, None, None, None, None, None],
@@ -231,6 +236,7 @@ PAPER_TABLE = {  # Table 4.1, columns in TABLE_OBSTACLES order; None where the p
     ("Pitched Up", "Lateral"): [None, 0.0675, 0.283, 0.2063, 0.0123, 0.072, 0.0347, 0.0443],
     ("Pitched Up", "Success"): [None, 0.865, 0.44, 0.365, 0.925, 0.76, 0.52, 0.37],
 }
+PAPER_TYPOS = {(("Aligned", "Lateral"), "step:0.04")}
 
 
 # A row of Table 4.1 is the chance of each way out of a state, counted over the exits the
@@ -270,7 +276,8 @@ def evaluate_table(actor: Actor, design: Design, episodes: int, seed: int, out_d
             t = next((t for t in summaries[obstacle]["transitions"] if (t["from"], t["to"]) == row), None)
             paper = PAPER_TABLE[row][j]
             ours = f"{t['probability']:.3f} [{t['ci95'][0]:.2f}, {t['ci95'][1]:.2f}]" if t else "-"
-            cells.append(f"{ours} / {paper if paper is not None else '-'}")
+            mark = " (sic: the paper's column sums to 2)" if (row, obstacle) in PAPER_TYPOS else ""
+            cells.append(f"{ours} / {paper if paper is not None else '-'}{mark}")
             csv.append(",".join(str(v) for v in (row[0], row[1], obstacle,
                                                   t["probability"] if t else "", t["ci95"][0] if t else "",
                                                   t["ci95"][1] if t else "", t["count"] if t else 0,
@@ -292,7 +299,7 @@ def evaluate_table(actor: Actor, design: Design, episodes: int, seed: int, out_d
 def primitive_i_map(actor: Actor, design: Design, episodes: int, seed: int, out_dir: str | FsPath,
                     workers: int = SAMPLING_WORKERS,
                     positions: list[tuple[float, float]] | None = None) -> list[dict[str, float]]:
-    """Figure 4.2: P(magnets engage within 10 s) for back-robot starts around the front robot."""
+    """Figure 4.2: P(aligned within 10 s, ``goal_state("I")``) for back-robot starts around the front robot."""
     positions = positions or [(x, y) for x in (-0.15, -0.2, -0.3, -0.4) for y in (-0.05, 0.0, 0.05)]
     points = []
     with Sampler(design, env_config_for("I"), n_workers=workers) as sampler:

@@ -81,7 +81,7 @@ def success_map(points: list[dict[str, float]], path: str | Path, yaw_noise_deg:
     ax.set_ylabel("y2 (m)")
     ax.set_aspect("equal")
     ax.legend(fontsize=8, loc="upper right")
-    fig.colorbar(sc, ax=ax, label="P(magnets engage)")
+    fig.colorbar(sc, ax=ax, label="P(aligned within 10 s)")
     ax.set_title("Primitive I: probability of aligning by start position", fontsize=10)
     return _save(fig, path)
 

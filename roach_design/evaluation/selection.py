@@ -25,7 +25,8 @@ VALIDATION_EPISODES = 40
 def select_stage(out_dir: str | Path, stages: list[Stage] | None = None, base_design: Design | None = None,
                  episodes: int = VALIDATION_EPISODES, seed: int = VALIDATION_SEED,
                  workers: int = SAMPLING_WORKERS) -> dict[str, Any]:
-    """Score each stage on the last stage's task (full start, 30 s); keep the best.
+    """Score each stage on the last stage's task (full start, 30 s); keep the best, the later
+    stage of the curriculum on a tie (40 episodes score in steps of 2.5 points).
 
     The checkpoint in ``out_dir`` becomes the selected stage's policy with that stage's
     own metadata (plus the scores and ``curriculum_complete``, so a later ``train base``
@@ -33,8 +34,10 @@ def select_stage(out_dir: str | Path, stages: list[Stage] | None = None, base_de
     """
     out = Path(out_dir)
     actors = stage_actors(out)  # every stage's checkpoint read before any episode runs
-    names = list(actors)
     stages = stages or load_curriculum()
+    # in curriculum order, folders of no stage of it first, so a tie goes to the later stage
+    order = {s.name: i for i, s in enumerate(stages)}
+    names = sorted(actors, key=lambda n: (order.get(n, -1), n))
     final = stages[-1]
     design = final.design(base_design or Design())
     scores = {}

@@ -7,10 +7,11 @@ Interface (what ``policies`` relies on, Gymnasium style, no gym dependency):
 * ``info`` holds every reward term (``reward_terms``), the outcome state of this step,
   the connections and, when an episode ends, ``termination`` (its reason).
 
-Observation (29 values): for the front then the back robot [x, y, z, vx, vy, vz, roll,
+Observation (29 values, ``obs.LEGACY_OBS_DIM``): for the front then the back robot [x, y, z, vx, vy, vz, roll,
 pitch, yaw, motor angle left, motor angle right] (motor angles wrapped to [-pi, pi)),
 then the obstacle [kind (0 flat, 1 step, 2 slope), height m or angle rad, x of its foot],
-then the connections [magnet 1 engaged, magnet 2 engaged, tether attached, tension].
+then the connections [magnet 1 engaged, magnet 2 engaged, tether attached, tension]; 40 with
+the design block (the searched mechanism fields, ``sim.design_space``) after them.
 
 Action (7 values): leg speed of the front robot's left and right motors and of the back
 robot's left and right motors (fraction of the no-load speed), tether tension and the
