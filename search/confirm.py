@@ -10,6 +10,7 @@ for every design, so the best can be compared with the baseline episode by episo
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ import pyarrow as pa
 
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
-from roach_design.evaluation.evaluate import evaluate
+from roach_design.evaluation.evaluate import evaluate, reached
 from roach_design.evaluation.stats import holm_adjust, paired_difference, verdict, wilson_interval
 from roach_design.sim.sampling import Sampler
 from search.spec import StudySpec
@@ -42,6 +43,23 @@ def eval_seed(spec: StudySpec, j: int) -> int:
     """Evaluation seed after fine-tune seed ``j``: the same for every design; its episode seeds
     ``path_seed(seed, i)`` are disjoint from the screening's ``path_seed(spec.seed, i)``."""
     return path_seed(spec.confirm_seed, j) % (2**31)
+
+
+def confirm_settings(spec: StudySpec, params: dict[str, Any]) -> dict[str, Any]:
+    """All a confirmation of ``params`` depends on besides its design: a record made under other
+    settings (another seed, episode count, budget, task or base policy, after ``--replace-spec``
+    or a retrained base) is not this spec's confirmation, and pairing it with one would mix them."""
+    from policies.finetune import weights_digest  # lazy: torch only where the confirmation trains
+
+    conditions = spec.conditions(spec.design(params))
+    task = spec.confirm_finetune_task()
+    settings = {"episodes": spec.confirm_episodes, "scenario": spec.scenario, "horizon_s": spec.horizon_s,
+                "randomize": spec.randomize, "conditions": [c.digest() for c in conditions],
+                "finetune": {k: v for k, v in task.__dict__.items() if k != "seed"},
+                "finetune_seeds": [spec.confirm_finetune_seed(j) for j in range(spec.confirm_finetune_seeds)],
+                "eval_seeds": [eval_seed(spec, j) for j in range(spec.confirm_finetune_seeds)],
+                "base_weights_sha256": weights_digest(spec.base_policy_dir)}  # as a fine-tune's resume checks
+    return json.loads(json.dumps(settings))  # as the study's JSON attributes give it back
 
 
 def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampling_workers: int = SAMPLING_WORKERS,
@@ -75,8 +93,7 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
                 on_stage(f"evaluate {j + 1}/{spec.confirm_finetune_seeds}")
             result = evaluate(load_actor(policy), conditions[0], spec.scenario, per, eval_seed(spec, j), spec.horizon_s,
                               sampler=sampler, conditions=conditions, randomize=spec.randomize)
-            for i, p in enumerate(result.paths):
-                ok = "Success" in p.info.get("states", ())
+            for i, (p, ok) in enumerate(zip(result.paths, reached(result), strict=True)):  # the screening's goal
                 successes.append(ok)
                 rows.append({"finetune_seed": ft_seed, "episode": j * per + i, "seed": p.seed, "success": ok,
                              "outcome": p.info.get("outcome", "")})
@@ -85,7 +102,7 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
             "success_rate": k / n, "ci95": list(wilson_interval(k, n)), "rows": rows,
             "finetune_iterations": task0.iterations, "finetune_batch_actions": task0.batch_actions,
             "policy": str(folder / "finetune-seed-0" / "policy") if task0.iterations > 0 else str(spec.base_policy_dir),
-            "machine": trained_on()}
+            "machine": trained_on(), "settings": confirm_settings(spec, params)}
 
 
 def candidates(study: optuna.Study, spec: StudySpec) -> list[optuna.trial.FrozenTrial]:
@@ -109,10 +126,18 @@ def candidates(study: optuna.Study, spec: StudySpec) -> list[optuna.trial.Frozen
 def run_confirmation(study: optuna.Study, spec: StudySpec, run_dir: Path, sampling_workers: int = SAMPLING_WORKERS,
                      on_stage: Any = None) -> dict[str, Any]:
     """Confirm what is not confirmed yet; store each design's result and the comparison."""
-    done = dict(study.user_attrs.get(CONFIRM_ATTR, {}))
     chosen = candidates(study, spec)
     if not any(t.user_attrs.get("baseline") for t in chosen):
         raise ValueError("the baseline trial has not completed; run the study first")
+    done = {}
+    for h, c in study.user_attrs.get(CONFIRM_ATTR, {}).items():
+        # records from before settings were kept have none, and stay; stale ones go, with their rows
+        if c.get("settings") is None or c["settings"] == confirm_settings(spec, c["params"]):
+            done[h] = c
+        else:
+            (run_dir / "results" / "confirmations" / f"part-{h}.parquet").unlink(missing_ok=True)
+    if len(done) < len(study.user_attrs.get(CONFIRM_ATTR, {})):
+        study.set_user_attr(CONFIRM_ATTR, done)
     for t in chosen:
         h = t.user_attrs["design_hash"]
         if h in done:

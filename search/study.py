@@ -137,12 +137,15 @@ def create(name: str, spec_path: str | Path, storage: str | None = None, load_if
     _check_name(name)
     spec = load_spec(spec_path)
     _check_base_policy(spec)
-    url = absolute_sqlite(storage or os.environ.get(STORAGE_ENV) or default_storage(name))
+    # the study's own storage.txt, where one exists: a re-create without --storage reopens that
+    # study instead of starting an empty one in the default file and repointing storage.txt at it
+    url, where = _storage_from(name, storage)
+    url = absolute_sqlite(url)
     folder = run_dir(name)
     made = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)  # the SQLite default lives in it
     try:
-        store = make_storage(url)  # unreachable or refused: an error before anything is written
+        store = make_storage(url, where=where)  # unreachable or refused: an error before anything is written
     except UserError:
         if made and not any(folder.iterdir()):
             folder.rmdir()  # nor an empty run folder left behind

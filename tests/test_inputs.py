@@ -274,6 +274,12 @@ def test_a_relative_sqlite_path_is_kept_absolute(tmp_path, base, monkeypatch) ->
         f"sqlite:///{tmp_path / 'here' / 'rel.db'}"
     monkeypatch.chdir(tmp_path)
     assert CliRunner().invoke(main, ["study", "status", "rel"]).exit_code == 0
+    # re-created without --storage: the study's own storage.txt, not a new empty one in the default file
+    res = CliRunner().invoke(main, ["study", "create", "rel", "--spec", str(spec), "--load-if-exists"])
+    assert res.exit_code == 0, res.output
+    folder = tmp_path / "runs" / "studies" / "rel"
+    assert (folder / "storage.txt").read_text().strip() == f"sqlite:///{tmp_path / 'here' / 'rel.db'}"
+    assert not (folder / "study.db").exists()
     for name in ("ite", "lite", "sql"):  # a file name that is also part of the scheme stays the file's
         assert absolute_sqlite(f"sqlite:///{name}?timeout=5") == f"sqlite:///{tmp_path / name}?timeout=5"
 

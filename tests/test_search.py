@@ -221,6 +221,15 @@ def test_a_study_runs_end_to_end_with_rows_exactly_once(tiny_study, tmp_path) ->
     assert exported["confirmed"]["trial"] == best["trial"]
     assert exported["confirmed"]["machine"] == json.loads(json.dumps(trained_on()))  # where the number was made
     assert f"Measured on {machine_text(here)}; on another CPU" in (out / "build_sheet.md").read_text()
+    # a replaced spec with other confirmation settings: the old records are not paired with new ones
+    longer = tmp_path / "longer.toml"
+    longer.write_text(tiny_study.read_text().replace("episodes = 4", "episodes = 8"))
+    studies.create("tiny", longer, load_if_exists=True, replace_spec=True)
+    studies.confirm("tiny", sampling_workers=0)
+    s = studies.status("tiny")
+    assert s["best"]["confirmed_episodes"] == s["baseline"]["confirmed_episodes"] == 8
+    rows = pd.read_parquet(studies.run_dir("tiny") / "results" / "confirmations")
+    assert rows.groupby("design_hash").size().eq(8).all() and rows["trial"].nunique() == len(s["confirmed"])
 
 
 def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path, monkeypatch) -> None:
