@@ -460,7 +460,7 @@ def bench_pruning(spec_path: str, trials: int = 30, top: int = 3) -> dict[str, A
     trials per hour that pruning bought."""
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     text = Path(spec_path).read_text()
-    pruner = '[pruner]\nkind = "median"\nn_startup_trials = 5\nn_warmup_steps = 1\nepisodes = 20\n'
+    pruner = '[pruner]\nkind = "median"\nn_startup_trials = 5\nn_warmup_steps = 2\nepisodes = 20\n'
     text = re.sub(r"\[pruner\][^\[]*", "", text, flags=re.S) + "\n" + pruner
     with studies.temporary_runs(), tempfile.TemporaryDirectory() as tmp:
         spec = Path(tmp) / "pruned.toml"

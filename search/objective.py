@@ -181,7 +181,7 @@ class Objective:
                         res = evaluate(algo.actor(deterministic=True), conditions[0], spec.scenario,
                                        spec.pruner_episodes, spec.pruner_seed, spec.horizon_s, sampler=sampler,
                                        conditions=conditions, randomize=spec.randomize)
-                        trial.report(res.summary["success_rate"], i)
+                        trial.report(res.summary["success_rate"], i + 1)  # the step: iterations done
                         if trial.should_prune():
                             raise optuna.TrialPruned(f"pruned after {i + 1} fine-tune iterations")
 

@@ -81,7 +81,8 @@ class StudySpec:
     sampler_startup_trials: int = 5
     pruner: str = "none"  # pruning on one exploration batch threw away good designs
     pruner_startup_trials: int = 3
-    pruner_warmup_steps: int = 1
+    # fine-tune iterations done before a pruner may stop a trial: Optuna's step is the iterations done
+    pruner_warmup_steps: int = 2
     pruner_episodes: int = 20  # a pruner judges the policy's mean action on this many episodes
     confirm_top_k: int = 3
     confirm_episodes: int = 200

@@ -531,3 +531,19 @@ def test_a_study_report_names_the_machines_its_trials_ran_on(tmp_path) -> None:
                                f"{simd}, OpenBLAS {here['machine_openblas_core']})")
     assert lines[2].startswith("  - 1 trial on") and ", AVX512F, OpenBLAS SkylakeX" in lines[2]
     assert lines[3] == "  - 1 trial without a machine record (a row written before it)" and len(lines) == 4
+
+
+def test_a_pruner_sees_each_trial_at_the_iterations_it_has_done(tmp_path, monkeypatch) -> None:
+    """Optuna's step is the fine-tune iterations done (1, 2, ...), so n_warmup_steps = k lets a
+    trial be stopped only once k iterations are done, and the dashboard's curve starts at 1."""
+    monkeypatch.setenv(studies.RUNS_ENV, str(tmp_path / "runs"))
+    torch.manual_seed(0)
+    checkpoint.save(TRPO(OBS_DIM, ACT_DIM), tmp_path / "base")
+    spec = tmp_path / "spec.toml"
+    spec.write_text(f'[study]\nbase_policy = "{tmp_path / "base"}"\nseed = 3\n' + GOOD.replace(
+        "finetune_iterations = 1", "finetune_iterations = 2").replace(
+        '[space]', '[pruner]\nkind = "median"\nn_startup_trials = 1\nn_warmup_steps = 2\nepisodes = 20\n[space]'))
+    assert load_spec(spec).make_pruner()._n_warmup_steps == 2
+    st = studies.run(studies.create("pruned", spec).study_name, 2, sampling_workers=0)
+    done = [t for t in st.trials if t.state != optuna.trial.TrialState.FAIL]
+    assert done and all(sorted(t.intermediate_values) == [1, 2] for t in done)
