@@ -161,7 +161,7 @@ class StudySpec:
 
     def baseline_params(self) -> dict[str, Any]:
         """The baseline's value of every searched field (Design() defaults unless [baseline] sets it)."""
-        base = Design.from_dict(dict(self.baseline)).to_dict()
+        base = self.design(dict(self.baseline)).to_dict()
         return {p.path: base[p.path] for p in self.space if not p.fixed}
 
     @property
@@ -327,8 +327,12 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
     if "baseline" in tables:
         flat_base, twice = flatten(tables["baseline"], SpecError, "baseline.")
         errors += twice
-        with collected(errors, SpecError, "baseline."):
-            Design.from_dict(flat_base)
+        searched = set(flat) - {p.path for p in space if p.fixed}  # a field whose [space] entry failed counts
+        for k, v in flat_base.items():  # the baseline is a trial: only its searched fields are its own
+            if k not in searched:
+                errors.append(SpecError(f"baseline.{k}", v, "a field that [space] searches (the baseline is the "
+                                                            "study's first trial: a fixed field has its [space] "
+                                                            "value, any other its default)"))
         kw["baseline"] = tuple(sorted(flat_base.items()))
     written: dict[str, str] = {}  # attribute -> the key that set it (task.obstacle or task.obstacles)
     for table, keys in _SCHEMA.items():
@@ -367,7 +371,14 @@ def _check_spec(spec: StudySpec, obstacles_at: str = "task.obstacles") -> None:
                                                          "obstacles, channel_widths_m); to search the arena "
                                                          "itself, set [task] search_arena = true")
                    for path in arena]
-    for path, value in spec.baseline_params().items():
+    before = len(errors)
+    with collected([]):  # the fixed fields alone must build, or their mistake is named below as theirs
+        spec.design({})
+        # the baseline as its trial builds it, with the spec's fixed fields
+        with collected(errors, SpecError, "baseline."):
+            spec.design(dict(spec.baseline))
+    values = {} if len(errors) > before else spec.baseline_params()
+    for path, value in values.items():
         p = next(q for q in spec.space if q.path == path)
         inside = value in p.choices if p.choices is not None else p.low - 1e-12 <= value <= p.high + 1e-12
         if not inside:

@@ -98,6 +98,19 @@ def test_a_spec_with_several_mistakes_lists_every_one() -> None:
     assert all(type(e) is SpecError for e in err.value.errors())
 
 
+def test_a_baseline_is_a_trial_of_the_spec() -> None:
+    """A [baseline] value of a field the spec does not search would be dropped from the trial, so it
+    is refused; a searched value is checked against the spec's fixed fields, as its trial builds it."""
+    with pytest.raises(SpecError) as err:
+        parse_spec(GOOD.replace("[baseline]\n", '[baseline]\n"tether.length_m" = 0.8\n"robot.k_rel" = 5.0\n'))
+    assert sorted(e.path for e in err.value.errors()) == ["baseline.robot.k_rel", "baseline.tether.length_m"]
+    assert "a field that [space] searches" in str(err.value)
+    wide = (GOOD.replace('"robot.body_width_m" = { choices = [0.04, 0.06] }', '"robot.body_width_m" = { value = 0.08 }')
+            .replace('{ choices = [0.01, 0.02] }', "{ low = 0.01, high = 0.03 }")
+            .replace('"magnets.lateral_offset_m" = 0.01', '"magnets.lateral_offset_m" = 0.028'))
+    assert parse_spec(wide).baseline_params()["magnets.lateral_offset_m"] == 0.028  # fits an 8 cm body
+
+
 def test_a_spec_with_several_cross_field_mistakes_lists_every_one() -> None:
     bad = (GOOD.replace('"magnets.lateral_offset_m" = 0.01', '"magnets.lateral_offset_m" = 0.015')
            .replace("episodes = 4", "episodes = 5")
