@@ -138,9 +138,10 @@ class StudySpec:
     def conditions(self, design: Design) -> list[Design]:
         """The design in every arena condition of the task (obstacles x channel widths).
 
-        An arena field the spec searches is the design's own and no condition changes it.
+        An arena field the spec searches or fixes is the design's own and no condition changes it
+        (a condition overriding it would run another arena than the trial's row records).
         """
-        searched = {p.path for p in self.space if not p.fixed}
+        searched = {p.path for p in self.space}
         out = []
         for obstacle in self.obstacles:
             d = design if searched & {"arena.obstacle", "arena.step_height_m", "arena.slope_angle_deg"} else \
@@ -350,11 +351,12 @@ def parse_spec(text: str, where: str = "spec") -> StudySpec:
                     kw[attr], written[attr] = value, f"{table}.{k}"
     raise_all(errors)
     spec = StudySpec(**kw)
-    _check_spec(spec, written.get("obstacles", "task.obstacles"))
+    _check_spec(spec, written.get("obstacles", "task.obstacles"), {written[a] for a in
+                                                                   ("obstacles", "channel_widths_m") if a in written})
     return spec
 
 
-def _check_spec(spec: StudySpec, obstacles_at: str = "task.obstacles") -> None:
+def _check_spec(spec: StudySpec, obstacles_at: str = "task.obstacles", task_keys: set[str] = frozenset()) -> None:
     """What needs several fields or a design: obstacles, arena fields, baseline, ranges.
 
     Every independent mistake is listed at once; the conditions and the ranges, which are
@@ -371,6 +373,13 @@ def _check_spec(spec: StudySpec, obstacles_at: str = "task.obstacles") -> None:
                                                          "obstacles, channel_widths_m); to search the arena "
                                                          "itself, set [task] search_arena = true")
                    for path in arena]
+    elif arena:  # the design's own arena fields: a task list of the same field would be ignored
+        for key, fields in ((obstacles_at, ARENA_TASK_FIELDS[:3]), ("task.channel_widths_m", ARENA_TASK_FIELDS[3:])):
+            mine = [f for f in arena if f in fields]
+            if key in task_keys and mine:
+                value = spec.obstacles if "obstacle" in key else list(spec.channel_widths_m)
+                errors.append(SpecError(key, value, f"no list beside [space]'s {', '.join(mine)}: with "
+                                                    "search_arena each design's own arena field is its arena"))
     before = len(errors)
     with collected([]):  # the fixed fields alone must build, or their mistake is named below as theirs
         spec.design({})

@@ -111,6 +111,22 @@ def test_a_baseline_is_a_trial_of_the_spec() -> None:
     assert parse_spec(wide).baseline_params()["magnets.lateral_offset_m"] == 0.028  # fits an 8 cm body
 
 
+def test_a_searched_arena_is_each_designs_own() -> None:
+    """With search_arena, an arena field in [space], fixed or searched, is the arena the trial runs
+    in and its row records; a task list of the same field beside it would be ignored, so it is refused."""
+    arena = GOOD.replace("horizon_s = 2.0\n", "horizon_s = 2.0\nsearch_arena = true\n")
+    fixed = parse_spec(arena.replace("[space]\n", '[space]\n"arena.step_height_m" = { value = 0.03 }\n'))
+    assert [d.arena.step_height_m for d in fixed.conditions(fixed.design(fixed.baseline_params()))] == [0.03]
+    both = arena.replace("search_arena = true\n", 'search_arena = true\nobstacles = ["slope:20"]\n'
+                         'channel_widths_m = [0.2]\n').replace(
+        "[space]\n", '[space]\n"arena.step_height_m" = { low = 0.03, high = 0.06 }\n')
+    with pytest.raises(SpecError) as err:
+        parse_spec(both)
+    assert [e.path for e in err.value.errors()] == ["task.obstacles"]
+    assert "no list beside [space]'s arena.step_height_m" in str(err.value)
+    assert len(parse_spec(both.replace('obstacles = ["slope:20"]\n', "")).conditions(Design())) == 1
+
+
 def test_a_spec_with_several_cross_field_mistakes_lists_every_one() -> None:
     bad = (GOOD.replace('"magnets.lateral_offset_m" = 0.01', '"magnets.lateral_offset_m" = 0.015')
            .replace("episodes = 4", "episodes = 5")
