@@ -40,12 +40,16 @@ _SECRET_QUERY = re.compile(r"([?&](?:password|passwd|pass|sslpassword|pwd)=)[^&#
 
 
 def _split(url: str) -> tuple[str, str | None, str]:
-    """(scheme://, userinfo or None, rest). The userinfo ends at the LAST '@', so a
-    password holding an unencoded '@' is still all userinfo (and never printed)."""
+    """(scheme://, userinfo or None, rest). The userinfo ends at the last '@' before the query, so
+    a password holding an unencoded '@' is still all userinfo (and never printed) and an '@' in a
+    query value (application_name=bob@lab) is not; with none before a '?', at the last '@' of all
+    (a password may hold an unencoded '?' too)."""
     scheme, sep, rest = url.partition("://")
     if not sep:  # no URL at all (a driver's message): nothing before it, all of it after
         return "", None, url
-    at = rest.rfind("@")
+    query = rest.find("?")
+    at = rest.rfind("@", 0, query) if query >= 0 else -1
+    at = at if at >= 0 else rest.rfind("@")
     if at < 0:
         return scheme + sep, None, rest
     return scheme + sep, rest[:at], rest[at + 1:]

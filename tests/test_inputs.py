@@ -463,3 +463,19 @@ def test_a_stage_draws_physics_per_episode_as_a_study_does(tmp_path) -> None:
     assert [e.path for e in err.value.errors()] == ["stage[0].randomize.gravity", "stage[0].randomize.shell_friction",
                                                     "stage[1].randomize.shell_friction"]
     assert "floor_friction" in str(err.value.errors()[0])
+
+
+@pytest.mark.parametrize(("url", "saved", "shown"), [
+    ("postgresql+psycopg://alice:s3cret@db:5432/roach?application_name=bob@lab",  # '@' in a query value
+     "postgresql+psycopg://alice@db:5432/roach?application_name=bob@lab",
+     "postgresql+psycopg://alice:***@db:5432/roach?application_name=bob@lab"),
+    ("postgresql://a:p@ss@h/db", "postgresql://a@h/db", "postgresql://a:***@h/db"),  # '@' in the password
+    ("postgresql://a:pa?ss@h/db", "postgresql://a@h/db", "postgresql://a:***@h/db"),  # '?' in the password
+    ("postgresql://h/db?password=x&sslmode=require", "postgresql://h/db?sslmode=require",
+     "postgresql://h/db?password=***&sslmode=require"),
+])
+def test_a_storage_url_keeps_its_host_and_never_its_password(url, saved, shown) -> None:
+    """What storage.txt saves (no password) and what messages show (***): the host and database stay."""
+    from search.storage import redact, without_password
+
+    assert (without_password(url), redact(url)) == (saved, shown)
