@@ -14,6 +14,7 @@ import time
 import tomllib
 import zlib
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -168,17 +169,22 @@ def create(name: str, spec_path: str | Path, storage: str | None = None, load_if
     return study
 
 
+def _in_any_order(spec: StudySpec) -> StudySpec:
+    """The spec with [space]'s fields by name: the order they are written in is not the search's."""
+    return replace(spec, space=tuple(sorted(spec.space, key=lambda p: p.path)))
+
+
 def _check_same_spec(study: optuna.Study, spec: StudySpec, where: str, replace_spec: bool) -> None:
     """--load-if-exists keeps the study's spec; a different one is refused with what differs."""
     old_text = study.user_attrs.get("spec_toml", "")
-    if not old_text or parse_spec(old_text) == spec:
+    if not old_text or _in_any_order(parse_spec(old_text)) == _in_any_order(spec):
         return
     changes = spec_diff(old_text, spec.source)
     if not replace_spec:
         raise StudyError("--spec", where, "the spec this study was created with, or --replace-spec to replace it; "
                                           "changed: " + "; ".join(changes))
     old = parse_spec(old_text)
-    if old.space != spec.space and study.get_trials(deepcopy=False):
+    if _in_any_order(old).space != _in_any_order(spec).space and study.get_trials(deepcopy=False):
         raise StudyError("--spec", where, "the same [space] as the study's trials were drawn from (changed: "
                                           + "; ".join(c for c in changes if c.startswith("space.")) + "); "
                                           "create a new study for a new search space")

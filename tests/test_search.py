@@ -576,3 +576,18 @@ def test_a_pruner_sees_each_trial_at_the_iterations_it_has_done(tmp_path, monkey
     st = studies.run(studies.create("pruned", spec).study_name, 2, sampling_workers=0)
     done = [t for t in st.trials if t.state != optuna.trial.TrialState.FAIL]
     assert done and all(sorted(t.intermediate_values) == [1, 2] for t in done)
+
+
+def test_the_same_space_written_in_another_order_is_the_same_spec(tiny_study, tmp_path) -> None:
+    """--load-if-exists refuses another spec, but [space]'s fields reordered are the same search."""
+    studies.create("order", tiny_study)
+    text = tiny_study.read_text()
+    a, b = '"robot.body_width_m" = { choices = [0.04, 0.06] }\n', '"robot.k_rel" = { value = 9.74 }\n'
+    moved = tmp_path / "moved.toml"
+    moved.write_text(text.replace(a, "").replace(b, b + a))
+    assert moved.read_text() != text
+    studies.create("order", moved, load_if_exists=True)
+    changed = tmp_path / "changed.toml"
+    changed.write_text(text.replace("[0.04, 0.06]", "[0.05, 0.06]"))
+    with pytest.raises(StudyError, match=r"changed: .*robot\.body_width_m"):
+        studies.create("order", changed, load_if_exists=True)
