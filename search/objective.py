@@ -34,6 +34,12 @@ class TrialTakenOver(RuntimeError):
     grace period). The retry owns the design now; this worker drops its result and goes on."""
 
 
+def retry_of(t: optuna.trial.FrozenTrial) -> int | None:
+    """The trial this one retries: after a lost heartbeat (Optuna's callback) or a Ctrl-C (ours)."""
+    n = t.system_attrs.get("failed_trial", t.user_attrs.get("retry_of"))
+    return int(n) if n is not None else None
+
+
 def trial_dir(run_dir: Path, number: int) -> Path:
     """A trial's working folder in a study's run folder (design, policy, pictures)."""
     return run_dir / "trials" / f"{number:06d}"
@@ -152,6 +158,11 @@ class Objective:
         row.update(spec.fixed)
         row.update(values)
         try:
+            trials = trial.study.get_trials(deepcopy=False)
+            lost = retry_of(trials[trial.number])
+            first = min((t.number for t in trials if lost is not None and retry_of(t) == lost), default=trial.number)
+            if first != trial.number:  # two workers noticed the same lost trial at once
+                raise TrialFailed(f"a second retry of trial {lost}, which trial {first} retries: not run")
             self.on_stage(trial.number, "build")
             try:
                 design = spec.design(values)

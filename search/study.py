@@ -26,9 +26,10 @@ from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.process import die_with_parent
 from search.confirm import COMPARISON_KEYS, CONFIRM_ATTR, evidence_lines, run_confirmation
 from search.confirm import summary as confirmation_summary
-from search.objective import Objective, TrialFailed, TrialTakenOver, trial_dir
+from search.objective import Objective, TrialFailed, TrialTakenOver, retry_of, trial_dir
 from search.spec import StudySpec, load_spec, parse_spec, task_lines
 from search.storage import STORAGE_ENV, absolute_sqlite, make_storage, redact, sqlite_path, without_password
+from search.store import ResultStore
 
 RUNS_ENV = "ROACH_DESIGN_RUNS"
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -221,8 +222,8 @@ def _optimize(name: str, storage: str | None, n_trials: int, timeout: float | No
     # processes never draw the same parameters and a resumed run does not repeat its first
     study.sampler = spec.make_sampler(zlib.crc32(worker_id.encode()) * 100_003 + len(study.trials))
     _check_base_policy(spec)  # a base policy broken since 'create' stops the study before any trial
-    _requeue_interrupted(study)
     objective = Objective(spec, run_dir(name), sampling_workers, worker_id, on_stage)
+    _requeue_interrupted(study, objective.store)
     start = time.monotonic()
     while True:  # again after a trial another worker took over, until this worker's share is done
         left = None if n_trials is None else n_trials - objective.calls
@@ -244,10 +245,6 @@ def _optimize(name: str, storage: str | None, n_trials: int, timeout: float | No
                   + "; this worker dropped its result and goes on", file=sys.stderr)
 
 
-def retry_of(t: optuna.trial.FrozenTrial) -> int | None:
-    """The trial this one retries: after a lost heartbeat (Optuna's callback) or a Ctrl-C (ours)."""
-    n = t.system_attrs.get("failed_trial", t.user_attrs.get("retry_of"))
-    return int(n) if n is not None else None
 
 
 def fail_reason(t: optuna.trial.FrozenTrial, retried_as: int | None = None) -> str:
@@ -258,12 +255,15 @@ def fail_reason(t: optuna.trial.FrozenTrial, retried_as: int | None = None) -> s
     return "its worker stopped without finishing it (killed, or its heartbeat was lost)" + again
 
 
-def _requeue_interrupted(study: optuna.Study) -> None:
+def _requeue_interrupted(study: optuna.Study, store: ResultStore | None = None) -> None:
     """A trial stopped by Ctrl-C or a lost worker runs once more, whoever notices first.
 
     Optuna's heartbeat callback retries a stale trial once (``max_retry=1``); this takes
     the FAIL trials that neither it nor an earlier run retried, and that are not retries
-    themselves, so no design runs more than twice and none's reason is lost.
+    themselves, so no design runs more than twice and none's reason is lost. Two workers
+    noticing at once both enqueue: the objective runs the first retry and fails the other.
+    A retried trial's rows in ``store`` go: one killed after its rows were written but
+    before Optuna recorded its end would otherwise stand beside its retry's.
     """
     optuna.storages.fail_stale_trials(study)  # RUNNING trials whose worker is gone: the callback retries them now
     trials = study.get_trials(deepcopy=False)
@@ -273,6 +273,9 @@ def _requeue_interrupted(study: optuna.Study) -> None:
              and t.number not in retried and retry_of(t) is None]
     for t in again:  # the retry is the same design: the baseline stays the baseline
         study.enqueue_trial(t.params, user_attrs={"retry_of": t.number, "baseline": bool(t.user_attrs.get("baseline"))})
+    for n in sorted(retried | {t.number for t in again}) if store is not None else ():
+        if trials[n].state == optuna.trial.TrialState.FAIL:
+            store.drop_trial(n)
 
 
 def worker(name: str, storage: str | None, n_trials: int | None, timeout: float | None = None,

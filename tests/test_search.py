@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import re
+import shutil
 import subprocess
 import sys
 from dataclasses import replace
@@ -591,3 +592,26 @@ def test_the_same_space_written_in_another_order_is_the_same_spec(tiny_study, tm
     changed.write_text(text.replace("[0.04, 0.06]", "[0.05, 0.06]"))
     with pytest.raises(StudyError, match=r"changed: .*robot\.body_width_m"):
         studies.create("order", changed, load_if_exists=True)
+
+
+def test_a_lost_trial_noticed_twice_runs_once_and_leaves_no_row_of_its_own(tiny_study) -> None:
+    """Two workers starting together both requeue an interrupted trial: the first retry runs, the
+    second fails at once with why. A trial killed after its rows were written but before Optuna
+    recorded its end loses those rows when it is retried, so only the retry's stand."""
+    studies.create("twice", tiny_study)
+    st = studies.run("twice", 1, sampling_workers=0)  # the baseline
+    root = studies.run_dir("twice") / "results" / "trials"
+    lost = st.ask(fixed_distributions=st.trials[0].distributions | {})
+    shutil.copy(root / "part-000000.parquet", root / f"part-{lost.number:06d}.parquet")  # rows written, then killed
+    st.tell(lost, state=optuna.trial.TrialState.FAIL)
+    frozen = st.trials[lost.number]
+    assert frozen.params and not frozen.user_attrs.get("fail_reason")
+    for _ in range(2):  # two workers, neither seeing the other's retry yet
+        st.enqueue_trial(frozen.params, user_attrs={"retry_of": lost.number, "baseline": False})
+    st = studies.run("twice", 2, sampling_workers=0)
+    first, second = (t for t in st.trials if studies.retry_of(t) == lost.number)
+    assert first.state == optuna.trial.TrialState.COMPLETE and second.state == optuna.trial.TrialState.FAIL
+    assert f"a second retry of trial {lost.number}, which trial {first.number} retries" in \
+        second.user_attrs["fail_reason"]
+    rows = ds.dataset(root, format="parquet").to_table().to_pandas()
+    assert sorted(rows["trial"]) == [0, first.number, second.number]  # none left for the lost trial
