@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -11,7 +12,16 @@ import optuna
 import policies
 from policies.finetune_task import FineTuneTask
 from roach_design.core import checks
-from roach_design.core.design import FIELD_PATHS, Design, bounds, field_info, flatten, parse_toml, read_text
+from roach_design.core.design import (
+    FIELD_PATHS,
+    Design,
+    bounds,
+    field_info,
+    flatten,
+    parse_toml,
+    range_inputs,
+    read_text,
+)
 from roach_design.core.errors import SpecError, UserError, collected, raise_all
 from roach_design.core.limits import (
     MAX_BATCH_ACTIONS,
@@ -380,13 +390,15 @@ def _check_spec(spec: StudySpec, obstacles_at: str = "task.obstacles", task_keys
                 value = spec.obstacles if "obstacle" in key else list(spec.channel_widths_m)
                 errors.append(SpecError(key, value, f"no list beside [space]'s {', '.join(mine)}: with "
                                                     "search_arena each design's own arena field is its arena"))
-    before = len(errors)
-    with collected([]):  # the fixed fields alone must build, or their mistake is named below as theirs
+    before, fixed_ok = len(errors), True
+    try:  # the fixed fields alone must build, or their mistake is named below as theirs
         spec.design({})
-        # the baseline as its trial builds it, with the spec's fixed fields
+    except UserError:
+        fixed_ok = False
+    if fixed_ok:  # the baseline as its trial builds it, with the spec's fixed fields
         with collected(errors, SpecError, "baseline."):
             spec.design(dict(spec.baseline))
-    values = {} if len(errors) > before else spec.baseline_params()
+    values = spec.baseline_params() if fixed_ok and len(errors) == before else {}
     for path, value in values.items():
         p = next(q for q in spec.space if q.path == path)
         inside = value in p.choices if p.choices is not None else p.low - 1e-12 <= value <= p.high + 1e-12
@@ -399,19 +411,26 @@ def _check_spec(spec: StudySpec, obstacles_at: str = "task.obstacles", task_keys
                                 f"a multiple of confirm.finetune_seeds ({spec.confirm_finetune_seeds})"))
     if errors:  # the fixed design and its conditions read the obstacles
         raise_all(errors)
-    base = spec.design({})  # fixed values make a valid design
-    spec.conditions(base)  # and every condition builds (obstacle and channel within the design's bounds)
-    # Ranges must also fit the bounds that other fields impose (a magnet on the body, a
-    # channel wider than a robot), unless those other fields are searched too.
-    searched_robot = any(p.path.startswith("robot.") and not p.fixed for p in spec.space)
-    if not searched_robot:
-        for p in spec.space:
-            if p.low is None:
-                continue
-            lo, hi = bounds(base, p.path)
-            errors += [SpecError(f"space.{p.path}.{key}", v, f"within [{lo:g}, {hi:g}] for this design's other "
-                                                             "fields")
-                       for key, v in (("low", p.low), ("high", p.high)) if not lo - 1e-12 <= v <= hi + 1e-12]
+    with collected(errors, SpecError, "space."):  # fixed values make a valid design
+        base = spec.design({})
+        spec.conditions(base)  # and every condition builds (obstacle and channel within the design's bounds)
+    raise_all(errors)
+    # Ranges and choices must also fit the bounds that other fields impose (a magnet on the
+    # body, a channel wider than a robot): where those fields are searched too, at some
+    # corner of theirs (a 28 mm offset fits a 4 mm magnet, not a 6 mm one).
+    ends = {p.path: (p.choices if p.choices is not None else (p.low, p.high)) for p in spec.space if not p.fixed}
+    for p in spec.space:
+        if p.fixed or "min" not in field_info(p.path).metadata:
+            continue
+        deps = sorted(d for d in range_inputs(p.path) if d in ends and d != p.path)
+        corners = [bounds(base.to_dict() | dict(zip(deps, c, strict=True)), p.path)
+                   for c in itertools.product(*(ends[d] for d in deps))]
+        lo, hi = min(c[0] for c in corners), max(c[1] for c in corners)
+        given = (("low", p.low), ("high", p.high)) if p.choices is None else \
+            tuple((f"choices[{i}]", v) for i, v in enumerate(p.choices))
+        where = "for this design's other fields" + (f" at some end of the searched {', '.join(deps)}" if deps else "")
+        errors += [SpecError(f"space.{p.path}.{key}", v, f"within [{lo:g}, {hi:g}] {where}")
+                   for key, v in given if not lo - 1e-12 <= v <= hi + 1e-12]
     raise_all(errors)
 
 

@@ -128,6 +128,27 @@ def test_a_searched_arena_is_each_designs_own() -> None:
     assert len(parse_spec(both.replace('obstacles = ["slope:20"]\n', "")).conditions(Design())) == 1
 
 
+def test_a_range_is_checked_at_the_ends_of_the_fields_it_depends_on() -> None:
+    """A magnet's offset range fits the body at some searched diameter or it is refused; choices are
+    checked as ranges are; a fixed value that does not build is named as the spec's field."""
+    space = GOOD.split("[space]\n")[0] + "[space]\n"
+    ok = space + ('"magnets.diameter_m" = { low = 0.004, high = 0.006 }\n'
+                  '"magnets.lateral_offset_m" = { low = 0.02, high = 0.027 }\n'
+                  '[baseline]\n"magnets.diameter_m" = 0.005\n"magnets.lateral_offset_m" = 0.022\n')
+    assert parse_spec(ok).space  # 27 mm fits beside a 4 mm magnet on the 6 cm body
+    with pytest.raises(SpecError) as err:
+        parse_spec(ok.replace("high = 0.027", "high = 0.029"))
+    assert [e.path for e in err.value.errors()] == ["space.magnets.lateral_offset_m.high"]
+    assert "at some end of the searched magnets.diameter_m" in str(err.value)
+    with pytest.raises(SpecError) as err:
+        parse_spec(space + '"magnets.lateral_offset_m" = { choices = [0.013, 0.04] }\n')
+    assert [e.path for e in err.value.errors()] == ["space.magnets.lateral_offset_m.choices[1]"]
+    with pytest.raises(SpecError) as err:
+        parse_spec(space + '"magnets.cover_m" = { low = 0.0005, high = 0.003 }\n'
+                           '"magnets.lateral_offset_m" = { value = 0.04 }\n')
+    assert [e.path for e in err.value.errors()] == ["space.magnets.lateral_offset_m"]
+
+
 def test_a_spec_with_several_cross_field_mistakes_lists_every_one() -> None:
     bad = (GOOD.replace('"magnets.lateral_offset_m" = 0.01', '"magnets.lateral_offset_m" = 0.015')
            .replace("episodes = 4", "episodes = 5")

@@ -312,7 +312,7 @@ def bounds(design: Design | dict[str, Any], path: str) -> tuple[float, float]:
 def _bounds(v: Mapping[str, Any], path: str) -> tuple[float, float]:
     """``bounds`` over every field's value (a Design's own check, which must not build one).
 
-    Each branch reads only the fields its range depends on, so ``_reads`` can tell which."""
+    Each branch reads only the fields its range depends on, so ``range_inputs`` can tell which."""
     f = field_info(path)
     lo, hi = float(f.metadata["min"]), float(f.metadata["max"])
     if path == "magnets.lateral_offset_m":
@@ -351,7 +351,7 @@ class _Recorder(dict):
 
 
 @functools.cache
-def _reads(path: str) -> frozenset[str]:
+def range_inputs(path: str) -> frozenset[str]:
     """The fields whose values ``path``'s range reads (from ``_bounds`` itself, not a list)."""
     if "min" not in field_info(path).metadata:  # a choice or a switch: no range
         return frozenset()
@@ -386,7 +386,7 @@ def _range_errors(values: dict[str, Any], unknown: set[str] | frozenset[str] = f
         return errors
     errors, wrong = [], set[str]()
     for p in [*BOUND_SOURCES, *(p for p in FIELD_PATHS if p not in BOUND_SOURCES)]:  # sources first
-        if p in unknown or _reads(p) & wrong or not (e := _check(values, p, geometric=True)):
+        if p in unknown or range_inputs(p) & wrong or not (e := _check(values, p, geometric=True)):
             continue
         errors.append(e)
         wrong.add(p)
