@@ -101,7 +101,9 @@ def confirm_design(spec: StudySpec, params: dict[str, Any], folder: Path, sampli
     return {"params": params, "design_hash": design.digest(), "successes": successes, "episodes": n,
             "success_rate": k / n, "ci95": list(wilson_interval(k, n)), "rows": rows,
             "finetune_iterations": task0.iterations, "finetune_batch_actions": task0.batch_actions,
-            "policy": str(folder / "finetune-seed-0" / "policy") if task0.iterations > 0 else str(spec.base_policy_dir),
+            # absolute: export-best reads it from whatever folder it is run in
+            "policy": str((folder / "finetune-seed-0" / "policy").resolve()) if task0.iterations > 0
+            else str(spec.base_policy_dir.resolve()),
             "machine": trained_on(), "settings": confirm_settings(spec, params)}
 
 

@@ -117,7 +117,8 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
         notes.append("- Pareto front of screening success against the magnets' mass (computed from the trials; "
                      "the study optimised success alone): " + ", ".join(
                          f"#{n} {v:.1%} at {m * 1000:.2f} g" for n, v, m in front))
-    trials = ResultStore(studies.run_dir(name) / "results").read_trials().to_pandas()  # read once, used twice
+    # read once, used twice
+    trials = ResultStore(studies.study_folder(study, name) / "results").read_trials().to_pandas()
     if complete:
         files["success_vs_params_png"] = _success_vs_params(trials, spec, out / "success_vs_params.png")
     else:
@@ -127,7 +128,7 @@ def report(name: str, out_dir: str | Path, storage: str | None = None) -> dict[s
     shown = spec.design(st["best"]["params"]) if "best" in st else spec.design(spec.baseline_params())
     best_lines += task_lines(spec, shown, scene=False)
     if "best" in st:
-        folder = trial_dir(studies.run_dir(name), st["best"]["trial"])
+        folder = trial_dir(studies.study_folder(study, name), st["best"]["trial"])
         for pic in ("design.png", "climb.mp4"):
             if (folder / pic).exists():
                 shutil.copy(folder / pic, out / f"best_{pic}")

@@ -58,6 +58,17 @@ def run_dir(name: str) -> Path:
     return runs_root() / name
 
 
+def study_folder(study: optuna.Study, name: str) -> Path:
+    """Where a study's rows, trials and confirmations live: $ROACH_DESIGN_RUNS's folder when it is
+    set, else the one ``create`` recorded when it is on this machine (a command run from another
+    folder with --storage adds to the study's own results instead of starting a second set),
+    else ./runs/studies/NAME (a worker on another machine keeps its rows there)."""
+    recorded = study.user_attrs.get("run_dir")
+    if not os.environ.get(RUNS_ENV) and recorded and Path(recorded).is_dir():
+        return Path(recorded)
+    return run_dir(name)
+
+
 def default_storage(name: str) -> str:
     return f"sqlite:///{(run_dir(name) / 'study.db').resolve()}"
 
@@ -222,7 +233,7 @@ def _optimize(name: str, storage: str | None, n_trials: int, timeout: float | No
     # processes never draw the same parameters and a resumed run does not repeat its first
     study.sampler = spec.make_sampler(zlib.crc32(worker_id.encode()) * 100_003 + len(study.trials))
     _check_base_policy(spec)  # a base policy broken since 'create' stops the study before any trial
-    objective = Objective(spec, run_dir(name), sampling_workers, worker_id, on_stage)
+    objective = Objective(spec, study_folder(study, name), sampling_workers, worker_id, on_stage)
     _requeue_interrupted(study, objective.store)
     start = time.monotonic()
     while True:  # again after a trial another worker took over, until this worker's share is done
@@ -351,7 +362,7 @@ def confirm(name: str, storage: str | None = None, sampling_workers: int = SAMPL
     study, spec = load(name, storage)
     _check_base_policy(spec)
     try:
-        out = run_confirmation(study, spec, run_dir(name), sampling_workers, on_stage)
+        out = run_confirmation(study, spec, study_folder(study, name), sampling_workers, on_stage)
     except ValueError as exc:
         raise StudyError("NAME", name, str(exc)) from None
     return out  # type: ignore[return-value]
@@ -434,7 +445,7 @@ def export_best(name: str, out_dir: str | Path, storage: str | None = None) -> l
                      evidence_lines(confirmed, records, name, spec.confirm_finetune_seeds, "baseline")))
     for t in _best_trials(study, spec) if len(spec.directions) > 1 else []:
         jobs.append((out / "pareto" / f"trial-{t.number:06d}", spec.design(dict(t.params)),
-                     trial_dir(run_dir(name), t.number) / "policy",
+                     trial_dir(study_folder(study, name), t.number) / "policy",
                      {"trial": t.number, "values": t.values, **t.user_attrs}, None))
     for _, _, src, _, _ in jobs:
         if not (src / "weights.npz").is_file():
@@ -459,13 +470,13 @@ def dashboard(name: str, port: int = 8080, storage: str | None = None,
     from optuna.artifacts import FileSystemArtifactStore
     from optuna_dashboard import run_server
 
-    load(name, storage)
+    study, _ = load(name, storage)
     with socket.socket() as probe:  # a port in use is an error now, not a traceback from the server
         try:
             probe.bind(("127.0.0.1", port))
         except OSError as exc:
             raise StudyError("--port", port, f"a free port on 127.0.0.1 ({exc.strerror})") from None
-    store = FileSystemArtifactStore(str(run_dir(name) / "artifacts"))
+    store = FileSystemArtifactStore(str(study_folder(study, name) / "artifacts"))
     if ready:
         ready()
     run_server(_storage(name, storage), host="127.0.0.1", port=port, artifact_store=store)

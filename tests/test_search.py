@@ -318,7 +318,7 @@ def test_the_confirmation_may_fine_tune_longer_than_a_trial(tiny_study, tmp_path
     assert len(calls) == 4  # is another base: fine-tuned again
     zero = parse_spec(text.replace("[confirm]\n", "[confirm]\nfinetune_iterations = 0\n"))
     assert confirm_design(zero, zero.baseline_params(), tmp_path / "z", sampling_workers=0)["policy"] == \
-        str(zero.base_policy_dir)  # zero-shot confirmation: the base policy itself
+        str(zero.base_policy_dir.resolve())  # zero-shot confirmation: the base policy itself
     for key, bad in (("finetune_iterations", -1), ("finetune_batch_actions", 0), ("finetune_iterations", 2.5)):
         with pytest.raises(SpecError, match=f"confirm.{key}"):
             parse_spec(text.replace("[confirm]\n", f"[confirm]\n{key} = {bad}\n"))
@@ -636,3 +636,19 @@ def test_a_lost_trial_noticed_twice_runs_once_and_leaves_no_row_of_its_own(tiny_
         second.user_attrs["fail_reason"]
     rows = ds.dataset(root, format="parquet").to_table().to_pandas()
     assert sorted(rows["trial"]) == [0, first.number, second.number]  # none left for the lost trial
+
+
+def test_a_study_run_from_another_folder_adds_to_its_own_results(tiny_study, tmp_path, monkeypatch) -> None:
+    """With --storage from another folder, the rows go to the run folder create recorded, not to
+    a second set under that folder's runs/; $ROACH_DESIGN_RUNS, when set, still decides."""
+    studies.create("away", tiny_study)
+    home = studies.run_dir("away").resolve()
+    url = (home / "storage.txt").read_text().strip()
+    monkeypatch.delenv(studies.RUNS_ENV)
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    st = studies.run("away", 1, storage=url, sampling_workers=0)
+    assert studies.study_folder(st, "away") == home and (home / "results" / "trials" / "part-000000.parquet").exists()
+    assert not (tmp_path / "elsewhere" / "runs").exists()
+    monkeypatch.setenv(studies.RUNS_ENV, str(tmp_path / "other"))
+    assert studies.study_folder(st, "away") == tmp_path / "other" / "studies" / "away"
