@@ -652,3 +652,27 @@ def test_a_study_run_from_another_folder_adds_to_its_own_results(tiny_study, tmp
     assert not (tmp_path / "elsewhere" / "runs").exists()
     monkeypatch.setenv(studies.RUNS_ENV, str(tmp_path / "other"))
     assert studies.study_folder(st, "away") == tmp_path / "other" / "studies" / "away"
+
+
+def test_a_confirmations_episodes_start_apart_from_every_training_path_and_the_screen() -> None:
+    """What makes a confirmation fresh: none of its episode seeds is a training path's seed of any
+    fine-tune (the screen's or its own) nor a screening episode's, for the committed study's spec.
+    (A screen evaluates on its fine-tune's seed: path_seed(s, i) == path_seed(s, i, 0, 0).)"""
+    from roach_design.core.seeding import path_seed
+    from roach_design.sim.sampling import BATCH_SHARDS
+    from search.confirm import eval_seed
+
+    spec = load_spec("studies/magnets-and-tether.toml")
+    task, per = spec.confirm_finetune_task(), spec.confirm_episodes // spec.confirm_finetune_seeds
+
+    def training(seed: int, t) -> set[int]:  # every seed Sampler.collect can give a path
+        paths = -(-t.batch_actions // BATCH_SHARDS)
+        return {path_seed(seed, i, w, k) for i in range(t.iterations) for w in range(BATCH_SHARDS)
+                for k in range(paths)}
+
+    confirm = {path_seed(eval_seed(spec, j), i) for j in range(spec.confirm_finetune_seeds) for i in range(per)}
+    trained = training(spec.seed, spec.finetune_task()).union(
+        *(training(spec.confirm_finetune_seed(j), task) for j in range(spec.confirm_finetune_seeds)))
+    screen = {path_seed(spec.seed, i) for i in range(spec.eval_episodes)}
+    assert len(confirm) == spec.confirm_episodes and not confirm & (trained | screen)
+    assert path_seed(spec.seed, 1) == path_seed(spec.seed, 1, 0, 0) and path_seed(spec.seed, 1) in screen & trained

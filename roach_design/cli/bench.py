@@ -180,6 +180,10 @@ def bench_finetune_cmd(ctx, panel, policy_dir, episodes, seed, finetune_seed, ma
                "significantly worse: "
                f"{', '.join(res['significantly_worse']) or 'none'}; slowest fine-tune {res['max_finetune_s']:.0f} s "
                f"(target <= 60 s)")
+    shared = min(res["finetune"]["iterations"], res["episodes"]) if res["seed"] == res["finetune"]["seed"] else 0
+    if shared:  # path_seed(s, i) == path_seed(s, i, 0, 0): roach_design.core.seeding
+        click.echo(f"note: --seed equals the fine-tune seed, so episodes 0-{shared - 1} start where each fine-tune "
+                   "iteration's first training path started; another --seed keeps every episode apart from training")
 
 
 def _read_runs(paths: list[str], where: str) -> list[dict]:
