@@ -347,6 +347,7 @@ def test_train_finetune_reproduces_a_trials_weights_bit_for_bit(tiny_study, tmp_
     spec = tmp_path / "one.toml"
     spec.write_text(tiny_study.read_text().replace('"robot.body_width_m" = { choices = [0.04, 0.06] }\n', "")
                     .replace('"magnets.lateral_offset_m" = { choices = [0.01, 0.02] }\n', "")
+                    .replace('"magnets.lateral_offset_m" = 0.01\n', "")  # no longer searched: no baseline value
                     .replace("[budget]", "[budget]\nfinetune_max_kl = 0.02"))  # not the default: it must travel
     studies.create("repro", spec)
     trial = studies.run("repro", 1, sampling_workers=0).trials[0]  # in-process sampling
