@@ -545,22 +545,21 @@ def test_select_stage_keeps_a_stage_and_refuses_a_broken_one_before_any_episode(
         selection.select_stage(out, load_curriculum(), episodes=2, workers=0)
 
 
-def test_select_stage_breaks_a_tie_by_curriculum_order_not_by_name(tmp_path, monkeypatch) -> None:
+def test_select_stage_breaks_a_tie_by_curriculum_order_and_never_for_a_stray_folder(tmp_path, monkeypatch) -> None:
     """40 validation episodes score in steps of 2.5 points, so ties happen: the later stage of the
-    curriculum wins one, whatever the folders' alphabetical order ("imitate-scripted" sorts last)."""
+    curriculum wins one, and a folder of no stage of this curriculum (an earlier one's) never does."""
     from types import SimpleNamespace
 
     from policies.curriculum import load_curriculum
     from roach_design.evaluation import selection
 
     stages = load_curriculum()
-    first, last = stages[0].name, stages[-1].name
-    assert sorted([first, last])[-1] == first  # the case that name order got wrong
+    first, last = f"00-{stages[0].name}", f"{len(stages) - 1:02d}-{stages[-1].name}"
     out = tmp_path / "run"
-    for name in (first, last, "left-over"):  # a folder of no stage of this curriculum
+    for name in (first, last, "99-left-over"):  # the last by name, of no stage of this curriculum
         checkpoint.save(TRPO(OBS_DIM, ACT_DIM), out / "stages" / name)
     checkpoint.save(TRPO(OBS_DIM, ACT_DIM), out)
     monkeypatch.setattr(selection, "evaluate", lambda *a, **k: SimpleNamespace(
         summary={"success_rate": 0.5, "success_ci95": [0.3, 0.7]}))
     res = selection.select_stage(out, stages, episodes=2, workers=0)
-    assert res["selected"] == last and list(res["scores"]) == ["left-over", first, last]
+    assert res["selected"] == last and list(res["scores"]) == ["99-left-over", first, last]

@@ -35,8 +35,9 @@ def select_stage(out_dir: str | Path, stages: list[Stage] | None = None, base_de
     out = Path(out_dir)
     actors = stage_actors(out)  # every stage's checkpoint read before any episode runs
     stages = stages or load_curriculum()
-    # in curriculum order, folders of no stage of it first, so a tie goes to the later stage
-    order = {s.name: i for i, s in enumerate(stages)}
+    # in curriculum order ("03-climb-edge" is stage 3), folders of no stage of it first: a tie goes
+    # to the later stage, and never to a folder an earlier curriculum left
+    order = {f"{i:02d}-{s.name}": i for i, s in enumerate(stages)}
     names = sorted(actors, key=lambda n: (order.get(n, -1), n))
     final = stages[-1]
     design = final.design(base_design or Design())
