@@ -10,7 +10,7 @@ from pathlib import Path
 from roach_design.core import checks
 from roach_design.core.design import Design, bounds, read_toml
 from roach_design.core.errors import OptionError, SpecError, UserError, collected, combine, raise_all
-from roach_design.core.limits import MAX_EPISODES, MAX_HORIZON_S, MAX_ITERATIONS
+from roach_design.core.limits import MAX_HORIZON_S, MAX_ITERATIONS
 from roach_design.core.task import apply_obstacle
 from roach_design.sim.env import CONTROL_DT_S, EnvConfig, RewardWeights, randomize_table
 
@@ -83,8 +83,10 @@ _STAGE_RANGES: dict[str, tuple[float, float]] = {  # numeric fields: allowed [lo
     **{f: bounds(Design(), f"arena.{f}") for f in ARENA_FIELDS},
     "horizon_actions": (1, round(MAX_HORIZON_S / CONTROL_DT_S)), "max_iterations": (0, MAX_ITERATIONS),
     "min_iterations": (0, MAX_ITERATIONS), "plateau_window": (1, MAX_ITERATIONS), "plateau_tolerance": (0.0, 10.0),
-    "imitation_episodes": (1, MAX_EPISODES), "imitation_epochs": (1, MAX_ITERATIONS), "imitation_noise": (0.0, 10.0),
-    "imitation_dagger_rounds": (0, 50), "imitation_dagger_episodes": (1, MAX_EPISODES),
+    # the imitation's episodes are path_seed(seed, 10_000 + i), DAgger round r's 20_000 + 1_000 r + i
+    # (policies.train): more would reuse the next block's starts
+    "imitation_episodes": (1, 10_000), "imitation_epochs": (1, MAX_ITERATIONS), "imitation_noise": (0.0, 10.0),
+    "imitation_dagger_rounds": (0, 50), "imitation_dagger_episodes": (1, 1_000),
     "height_weight": (0.0, 1e4), "yaw_weight": (0.0, 1e4), "design_samples": (0, 1000),
 }
 

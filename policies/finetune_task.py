@@ -43,7 +43,8 @@ class FineTuneTask:
                                 ("seed", self.seed, 0)):
             if isinstance(value, bool) or not isinstance(value, int) or value < lo:
                 raise OptionError(name, value, f"an integer of at least {lo}")
-        if not (isinstance(self.exploration_std, (int, float)) and 0 < self.exploration_std <= 1):
+        if isinstance(self.exploration_std, bool) or not (isinstance(self.exploration_std, (int, float))
+                                                          and 0 < self.exploration_std <= 1):
             raise OptionError("exploration_std", self.exploration_std, "a number above 0 and at most 1")
         if isinstance(self.max_kl, bool) or not (isinstance(self.max_kl, (int, float)) and 0 < self.max_kl <= 1):
             raise OptionError("max_kl", self.max_kl, "a number above 0 and at most 1")

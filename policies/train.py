@@ -17,7 +17,7 @@ from policies import checkpoint
 from policies.curriculum import Stage, check_stage_name, load_curriculum, with_iterations
 from policies.trpo import TRPO, TRPOConfig
 from roach_design.core.design import Design
-from roach_design.core.errors import OptionError
+from roach_design.core.errors import CheckpointError, OptionError
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import ACTOR_STREAM, DESIGN_STREAM, path_seed, stream_rng
 from roach_design.core.task import apply_obstacle
@@ -161,8 +161,19 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
     if (out / checkpoint.META).exists():
         if checkpoint.read_meta(out).get("curriculum_complete"):
             return out
-        algo, meta = checkpoint.load(out)
+        algo, meta = checkpoint.load(out, option="--out")
+        if not isinstance(meta.get("stage_index"), int) or "stage_iteration" not in meta:
+            raise CheckpointError("--out", str(out), "a train base folder (this checkpoint records no curriculum "
+                                                     "progress: a fine-tune, or a copy of a policy)")
         stage_index, stage_iter = meta["stage_index"], meta["stage_iteration"]
+        trained = meta.get("stage_names")  # a stage is resumed by its name, not its place
+        if trained is not None and names[:stage_index + 1] != trained[:stage_index + 1]:
+            raise OptionError("--curriculum", ", ".join(names),
+                              f"the stages this run trained, in order, up to the one it is in "
+                              f"({', '.join(trained[:stage_index + 1])}); stages may change after it, or "
+                              "give a new --out")
+        if stop_after is not None and names.index(stop_after) < stage_index:
+            return out  # past the stage to stop after: nothing left to train
         # a finished stage whose curriculum now allows more iterations runs on (a longer stage
         # from the start would have drawn the same batches), so "train longer" is an edit
         done = meta.get("stage_done", False) and not (
@@ -173,6 +184,8 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
         algo, _ = checkpoint.load(init, option="--init")
         cfg = config or TRPOConfig()
         algo.config, algo.iteration = cfg, 0
+        for group in algo.value_opt.param_groups:  # the optimiser came with the init's rate; a resume makes cfg's
+            group["lr"] = cfg.value_lr
         algo.norm_frozen, algo.critic_trained = True, False
         with torch.no_grad():
             algo.policy.log_std.fill_(cfg.init_log_std)

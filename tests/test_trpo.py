@@ -189,6 +189,41 @@ def test_a_run_stopped_after_a_stage_resumes_from_it(tmp_path) -> None:
         assert torch.equal(pa_, pb)
 
 
+def test_a_resume_keeps_to_the_stages_it_trained_and_to_stop_after(tmp_path) -> None:
+    """A stage is resumed by name: a curriculum with a stage put before the one in progress is
+    refused (it would count as done, untrained); a --stop-after the run is past trains nothing;
+    an --out holding a checkpoint of no curriculum (a fine-tune) is refused in one line."""
+    import pandas as pd
+
+    cur = tmp_path / "cur.toml"
+    cur.write_text(TINY)
+    cfg = TRPOConfig(batch_actions=200, seed=1)
+    seen = []
+
+    def interrupt(row):
+        seen.append(row)
+        if len(seen) == 3:  # killed in the middle of the second stage
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        train_base(tmp_path / "run", cur, cfg, workers=0, progress=interrupt)
+    log = pd.read_parquet(tmp_path / "run" / "log.parquet")["stage"].tolist()
+    assert train_base(tmp_path / "run", cur, cfg, workers=0, stop_after="flat") == tmp_path / "run"
+    assert pd.read_parquet(tmp_path / "run" / "log.parquet")["stage"].tolist() == log  # nothing trained
+    warm = tmp_path / "warm.toml"
+    warm.write_text(TINY.replace('name = "flat"', 'name = "warm"', 1).replace("[[stage]]\nname = \"step\"",
+                                                                        '[[stage]]\nname = "flat"\nreward = "r1"\n'
+                                                                        "horizon_actions = 20\n[[stage]]\n"
+                                                                        'name = "step"'))
+    assert [s.name for s in load_curriculum(warm)] == ["warm", "flat", "step"]
+    with pytest.raises(OptionError, match=r"'--curriculum' = 'warm, flat, step' is not allowed: the stages this "
+                                          r"run trained, in order, up to the one it is in \(flat, step\)"):
+        train_base(tmp_path / "run", warm, cfg, workers=0)
+    checkpoint.save(checkpoint.robot_trpo(), tmp_path / "tuned", {"fine_tuned_from": "policies/base"})
+    with pytest.raises(CheckpointError, match="a train base folder"):
+        train_base(tmp_path / "tuned", cur, cfg, workers=0)
+
+
 def test_a_finished_stage_runs_on_when_its_curriculum_gives_it_more_iterations(tmp_path) -> None:
     """Training longer needs no copy of the curriculum (``--iterations STAGE=N``): the finished
     run's last stage continues to the same weights and log as the longer stage from the start."""
