@@ -42,7 +42,8 @@ def test_flat_dict_and_toml_round_trip(tmp_path) -> None:
     [
         ("magnets.cover_m", -0.1, "between 0 and 0.005"),
         ("arena.channel_width_m", 0.05, "between 0.063 and 1"),  # narrower than a robot
-        ("magnets.lateral_offset_m", 0.04, "between 0 and 0.025"),  # off the 6 cm wide body
+        ("magnets.lateral_offset_m", 0.04, "between 0.005 and 0.025"),  # off the 6 cm wide body
+        ("magnets.lateral_offset_m", 0.004, "between 0.005 and 0.025"),  # over its twin across the midline
         ("tether.front_anchor_x_m", 0.07, "between -0.05 and 0.05"),
         ("robot.k_rel", float("nan"), "finite"),
         ("arena.obstacle", "wall", "one of flat, step, slope"),

@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_design_block_spans_the_study_space() -> None:
-    """The ranges the base policy trains over are the shipped study's, field by field."""
+    """The ranges the base policy trains over are the shipped study's, field by field (one wider)."""
     spec = load_spec(ROOT / "studies" / "magnets-and-tether.toml")
     axes = {a.field: (a.low, a.high) for a in DESIGN_AXES}
     for p in spec.space:
@@ -38,6 +38,9 @@ def test_the_design_block_spans_the_study_space() -> None:
             assert axes[p.path] == (min(GRADES[g] for g in p.choices), max(GRADES[g] for g in p.choices))
         elif p.choices is not None:
             assert axes[p.path] == (min(p.choices), max(p.choices)), p.path
+        elif p.path == "magnets.lateral_offset_m":  # the spec's now starts where two discs touch; the
+            # axis keeps the 0-25 mm the shipped policy was trained to read
+            assert axes[p.path] == (0.0, p.high) and p.low == 0.005
         else:
             assert axes[p.path] == (p.low, p.high), p.path
     assert axes["arena.channel_width_m"] == (min(spec.channel_widths_m), max(spec.channel_widths_m))

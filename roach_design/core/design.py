@@ -83,7 +83,8 @@ class MagnetDesign:
     grade: str = _choice(tuple(GRADES), "sintered NdFeB grade (sets the remanence)", "N42")
     cover_m: float = _num(0.0, 0.005, "non-magnetic face plate over each magnet (two plates apart at contact)", 0.002)
     holder_mass_kg: float = _num(0.0, 0.005, "per magnet: EPM coil, pole pieces and mount (builder's estimate)", 0.0005)
-    lateral_offset_m: float = _num(0.0, 0.045, "|y| of each magnet from the body's midline", 0.013)
+    lateral_offset_m: float = _num(0.0, 0.045, "|y| of each magnet from the body's midline (at least its radius)",
+                                   0.013)
     height_m: float = _num(-0.02, 0.03, "z of the magnets above the hip axis", 0.014)
     paper_pull_force_n: float = _num(0.0, 3.0, "model = paper: pull (and break-away) force of one pair", 0.5)
     paper_range_m: float = _num(0.002, 0.08, "model = paper: face gap below which a pair pulls", 0.03)
@@ -316,6 +317,9 @@ def _bounds(v: Mapping[str, Any], path: str) -> tuple[float, float]:
     f = field_info(path)
     lo, hi = float(f.metadata["min"]), float(f.metadata["max"])
     if path == "magnets.lateral_offset_m":
+        # the two discs of a face side by side, at most touching at the midline: nearer, they
+        # would overlap, and the model would count two full pairs in one place
+        lo = max(lo, v["magnets.diameter_m"] / 2)
         hi = min(hi, v["robot.body_width_m"] / 2 - v["magnets.diameter_m"] / 2)
     elif path == "magnets.height_m":
         leg, half = v["robot.leg_length_m"], v["magnets.diameter_m"] / 2
