@@ -159,7 +159,12 @@ def train_base(out_dir: str | Path, curriculum: str | Path | None = None, config
     base = base_design or Design()
     rows = _read_log(out)
     if (out / checkpoint.META).exists():
-        if checkpoint.read_meta(out).get("curriculum_complete"):
+        if checkpoint.read_meta(out, "--out").get("curriculum_complete"):
+            if iterations:  # selection made the folder one stage's policy: nothing to run on from
+                raise OptionError("--iterations", ", ".join(f"{k}={v}" for k, v in iterations.items()),
+                                  "a run not yet selected (this folder holds its selected stage's policy); "
+                                  f"run a stage on from its checkpoint: copy {out / 'stages'}/NN-STAGE to a "
+                                  "new folder and give that as --out, with --no-select")
             return out
         algo, meta = checkpoint.load(out, option="--out")
         if not isinstance(meta.get("stage_index"), int) or "stage_iteration" not in meta:

@@ -411,10 +411,10 @@ def _check_spec(spec: StudySpec, obstacles_at: str = "task.obstacles", task_keys
                                 f"a multiple of confirm.finetune_seeds ({spec.confirm_finetune_seeds})"))
     if errors:  # the fixed design and its conditions read the obstacles
         raise_all(errors)
-    with collected(errors, SpecError, "space."):  # fixed values make a valid design
+    with collected(errors, SpecError, "space."):  # fixed values make a valid design, named as the spec's
         base = spec.design({})
-        spec.conditions(base)  # and every condition builds (obstacle and channel within the design's bounds)
     raise_all(errors)
+    spec.conditions(base)  # and every condition builds (obstacle and channel within the design's bounds)
     # Ranges and choices must also fit the bounds that other fields impose (a magnet on the
     # body, a channel wider than a robot): where those fields are searched too, at some
     # corner of theirs (a 28 mm offset fits a 4 mm magnet, not a 6 mm one).

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import json
+import shutil
 import socket
 import subprocess
 import sys
@@ -353,8 +354,10 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
     _refused(["bench", "trpo", "--gym", "No-such-task-v0"])
     _refused(["bench", "trpo", "--gym", ""])
     ft = ["train", "finetune", "--policy", str(base)]
+    shutil.copytree(base, tmp_path / "other")  # another checkpoint: never overwritten
     for extra in (["--batch", "0", "--out", str(tmp_path / "f")], ["--iterations", "-1", "--out", str(tmp_path / "f")],
-                  ["--out", str(base)], ["--out", str(a_file)], ["--horizon", "inf", "--out", str(tmp_path / "f")]):
+                  ["--out", str(base)], ["--out", str(a_file)], ["--horizon", "inf", "--out", str(tmp_path / "f")],
+                  ["--out", str(tmp_path / "other")]):
         _refused(ft + extra)
     for extra in (["--out", str(tmp_path / "x.txt")], ["--out", str(tmp_path)], ["--width", "0", "--out", "x.png"],
                   ["--out", str(tmp_path / "x.png") + "/"]):
@@ -364,7 +367,8 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
     _refused(["train", "base", "--stop-after", "no-such-stage", "--out", str(tmp_path / "b")])
     _refused(["train", "base", "--start-at", "no-such-stage", "--init", str(base), "--out", str(tmp_path / "b")])
     _refused(["train", "base", "--start-at", "climb-edge", "--out", str(tmp_path / "b")])  # needs --init
-    for bad in ("climb-edge", "climb-edge=0", "climb-edge=x", "no-such-stage=5", "imitate-scripted=5"):
+    for bad in ("climb-edge", "climb-edge=0", "climb-edge=x", "climb-edge=\u00b2", "no-such-stage=5",
+                "imitate-scripted=5"):
         _refused(["train", "base", "--iterations", bad, "--out", str(tmp_path / "b")])
     # study commands: bad counts, ports, a study that does not exist
     spec = tmp_path / "spec.toml"

@@ -366,6 +366,8 @@ def test_train_finetune_reproduces_a_trials_weights_bit_for_bit(tiny_study, tmp_
         assert sorted(a.files) == sorted(b.files)
         for k in a.files:
             assert np.array_equal(a[k], b[k]), k
+    again = subprocess.run(res.args, capture_output=True, text=True)  # the same command: its result is there
+    assert again.returncode == 0 and "already done" in again.stdout, again.stderr
     same = subprocess.run([sys.executable, "-m", "roach_design.cli", "train", "finetune", "--policy", str(out),
                            "--out", str(out)], capture_output=True, text=True)
     assert same.returncode == 2 and "--out" in same.stderr and "Traceback" not in same.stderr

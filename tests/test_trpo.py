@@ -222,6 +222,10 @@ def test_a_resume_keeps_to_the_stages_it_trained_and_to_stop_after(tmp_path) -> 
     checkpoint.save(checkpoint.robot_trpo(), tmp_path / "tuned", {"fine_tuned_from": "policies/base"})
     with pytest.raises(CheckpointError, match="a train base folder"):
         train_base(tmp_path / "tuned", cur, cfg, workers=0)
+    checkpoint.save(checkpoint.robot_trpo(), tmp_path / "selected", {"curriculum_complete": True})
+    assert train_base(tmp_path / "selected", cur, cfg, workers=0) == tmp_path / "selected"  # left as it is
+    with pytest.raises(OptionError, match=r"'--iterations' = 'step=3' is not allowed: a run not yet selected"):
+        train_base(tmp_path / "selected", cur, cfg, workers=0, iterations={"step": 3})  # was silently nothing
 
 
 def test_a_finished_stage_runs_on_when_its_curriculum_gives_it_more_iterations(tmp_path) -> None:

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import click
 from rich.console import Console
 
-from policies.checkpoint import check, read_meta
+from policies.checkpoint import META, WEIGHTS, check, read_meta
 from policies.curriculum import check_stage_name, load_curriculum, with_iterations
-from policies.finetune import FineTuneTask, fine_tune
+from policies.finetune import FineTuneTask, fine_tune, finished
 from policies.train import train_base
 from policies.trpo import TRPOConfig
 from roach_design.cli.common import (
@@ -41,7 +42,7 @@ def _stage_iterations(items: tuple[str, ...]) -> dict[str, int]:
     out = {}
     for item in items:
         name, sep, n = item.partition("=")
-        if not sep or not n.strip().isdigit():
+        if not sep or not re.fullmatch(r"[0-9]+", n.strip()):  # isdigit() takes '²' too
             raise OptionError("--iterations", item, "STAGE=N, a stage's name and a whole number of iterations")
         out[name.strip()] = int(n)
     return out
@@ -66,8 +67,8 @@ def _stage_iterations(items: tuple[str, ...]) -> dict[str, int]:
 @click.option("--start-at", default=None, metavar="STAGE",
               help="with --init: begin at this stage, e.g. climb-edge from a checkpoint of the stages before it")
 @click.option("--iterations", "stage_iterations", multiple=True, metavar="STAGE=N",
-              help="run this TRPO stage for exactly N iterations (repeatable); on a finished run's folder, "
-                   "its last stage runs on to N")
+              help="run this TRPO stage for exactly N iterations (repeatable); on a finished run's folder "
+                   "not yet selected (--no-select), its last stage runs on to N")
 def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, max_kl, select, init_dir,
                    stop_after, start_at, stage_iterations) -> None:
     """Run (or resume) the curriculum; per-iteration log in OUT/log.parquet."""
@@ -141,6 +142,12 @@ def train_finetune_cmd(policy_dir, design_path, iterations, batch_actions, scena
     design = load_design(design_path)
     task = FineTuneTask(iterations=iterations, batch_actions=batch_actions, scenario=scenario, horizon_s=horizon_s,
                         seed=seed, max_kl=max_kl)
+    if finished(out_dir, policy_dir, design, task):  # the same command again: its result is there
+        click.echo(f"checkpoint: {out_dir} (this fine-tune, already done)")
+        return
+    if any((Path(out_dir) / f).exists() for f in (META, WEIGHTS)):  # another checkpoint is never overwritten
+        raise OptionError("--out", out_dir, "a new or empty folder (this one holds another checkpoint, which the "
+                                            "fine-tune would overwrite)")
     fine_tune(policy_dir, design, task, out_dir, workers=workers,
               report=lambda i, r: click.echo(f"it {i:>3} return {r['mean_return']:8.2f} "
                                              f"success {r['success_estimate']:5.1%}", err=True))
