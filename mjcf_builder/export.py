@@ -78,7 +78,7 @@ def _magnet_lines(design: Design, model: mujoco.MjModel) -> list[str]:
         f"| friction, face plate on face plate | {_face_friction(model):.2f} "
         f"(as simulated; {MAGNET_FACE_FRICTION_SOURCE}) |",
         f"| mass of one switchable magnet (NdFeB + AlNiCo + {mg.holder_mass_kg*1000:.1f} g holder) | "
-        f"{mg.magnet_mass_kg*1000:.2f} g; the robot's 51.3 g does not include it |",
+        f"{mg.magnet_mass_kg*1000:.2f} g; the robot's {design.robot.mass_kg*1000:.1f} g does not include it |",
     ]
 
 

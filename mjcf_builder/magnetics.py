@@ -7,13 +7,13 @@ permeability 1, no steel nearby), so the law comes from geometry and grade inste
 
 Three independent routes, which the tests check against each other:
 
-* ``"magpylib-force"`` (default): magpylib-force meshes the second magnet into point dipoles and
+* ``"magpylib-force"``: magpylib-force meshes the second magnet into point dipoles and
   sums m . grad B of the first magnet's analytic field. General (blocks, sideways offsets) but the
   volume mesh converges slowly at contact: about 1-2 % low there, below 1 % from 0.5 mm on.
-* ``"surface-charge"``: for a uniformly magnetised body the force is the field of the first magnet
-  integrated over the second one's pole faces, F = M (int_top B dA - int_bottom B dA). A 2-D
-  Gauss quadrature of magpylib's analytic field; agrees with the closed form to 1e-6, contact
-  included, about 100 times faster (coaxial).
+* ``"surface-charge"`` (default, ``DEFAULT_METHOD``): for a uniformly magnetised body the force
+  is the field of the first magnet integrated over the second one's pole faces,
+  F = M (int_top B dA - int_bottom B dA). A 2-D Gauss quadrature of magpylib's analytic field;
+  agrees with the closed form to 1e-6, contact included, about 100 times faster (coaxial).
 * :func:`closed_form_axial_force`: Vokoun et al. (2009) for coaxial discs.
 
 Everything is SI: metres, tesla, newtons, kilograms. magpylib is imported inside the functions so
@@ -226,8 +226,8 @@ def force_curve(
     """Attractive force (N, positive = pulling together) along the axis between two identical magnets.
 
     ``gaps_m`` are face-to-face gaps; the second magnet is shifted sideways by ``lateral_m`` (its
-    faces stay parallel). From magpylib + magpylib_force by default; see the module docstring for
-    the accuracy of each ``method``.
+    faces stay parallel). By ``DEFAULT_METHOD`` (surface charges on magpylib's field) unless
+    ``method`` says otherwise; see the module docstring for the accuracy of each.
     """
     return -_forces(spec, gaps_m, lateral_m, method, meshing)[:, 2]
 

@@ -138,3 +138,13 @@ def test_cli_prints_a_bad_design_without_traceback(tmp_path) -> None:
         capture_output=True, text=True, cwd=tmp_path,
     )
     assert missing.returncode == 2 and "nope.toml" in missing.stderr and "Traceback" not in missing.stderr
+
+
+def test_true_or_false_is_not_a_number() -> None:
+    """Python counts True as 1: a 1 kg robot from a stray boolean is refused by the field."""
+    from roach_design.core.design import RobotDesign
+
+    with pytest.raises(DesignError, match=r"'robot.mass_kg' = True is not allowed: a number"):
+        Design().replace(**{"robot.mass_kg": True})
+    with pytest.raises(DesignError, match=r"'robot.mass_kg' = True is not allowed: a number, not true or false"):
+        Design(robot=RobotDesign(mass_kg=True))  # built directly, as code (not a file) may

@@ -437,3 +437,17 @@ def test_export_command_writes_scene_design_and_build_sheet(tmp_path) -> None:
     assert [f"{g * 1000:.2f}" for g in magnet_report(design)["extra_gap_for_pull_loss_m"].values()] == [
         f"{g:.2f}" for g in gaps_mm]
     mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
+    # the sheet's masses are the design's, a heavier robot's too
+    heavy = tmp_path / "heavy.toml"
+    design.replace(**{"robot.mass_kg": 0.08}).save(heavy)
+    subprocess.run([sys.executable, "-m", "roach_design.cli", "export-mjcf", "--design", str(heavy), "--out",
+                    str(tmp_path / "heavy")], capture_output=True, text=True, check=True, cwd=tmp_path)
+    assert "the robot's 80.0 g does not include it" in (tmp_path / "heavy" / "build_sheet.md").read_text()
+    # exported into the folder of its own design file: refused, the file as the user wrote it
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "design.toml").write_text("# my notes\n[magnets]\ncover_m = 0.001\n")
+    again = subprocess.run([sys.executable, "-m", "roach_design.cli", "export-mjcf", "--design",
+                            str(tmp_path / "mine" / "design.toml"), "--out", str(tmp_path / "mine")],
+                           capture_output=True, text=True, cwd=tmp_path)
+    assert again.returncode == 2 and "'--out'" in again.stderr and "Traceback" not in again.stderr
+    assert (tmp_path / "mine" / "design.toml").read_text().startswith("# my notes")

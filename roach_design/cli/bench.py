@@ -134,8 +134,9 @@ def bench_trial_cmd(spec_path: str, as_json: bool) -> None:
                    "--seed picks the episodes")
 @finetune_max_kl_option
 @click.option("--spec", "spec_path", type=click.Path(dir_okay=False),
-              help="a study spec: fine-tune and evaluate as its trials do (its base policy, budget, KL, fixed "
-                   "fields, arena conditions and per-episode physics); --policy and --max-kl, if given, override")
+              help="a study spec: fine-tune and evaluate as its trials do (its base policy, budget, seed, KL, "
+                   "fixed fields, arena conditions and per-episode physics); --policy, --finetune-seed and "
+                   "--max-kl, if given, override")
 @click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
 @click.option("--json", "as_json", is_flag=True)
 @click.pass_context
@@ -152,7 +153,8 @@ def bench_finetune_cmd(ctx, panel, policy_dir, episodes, seed, finetune_seed, ma
         def given(name: str) -> bool:
             return ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT
 
-        task = replace(spec.finetune_task(), seed=finetune_seed, **({"max_kl": max_kl} if given("max_kl") else {}))
+        task = replace(spec.finetune_task(), **({"seed": finetune_seed} if given("finetune_seed") else {}),
+                       **({"max_kl": max_kl} if given("max_kl") else {}))
         if not given("policy_dir"):  # the trials' base policy, named by the spec's field if it is broken
             policy_dir, policy_field = str(spec.base_policy_dir), "study.base_policy"
     check(policy_dir, policy_field)

@@ -404,8 +404,10 @@ def _check(values: dict[str, Any], path: str, geometric: bool) -> DesignError | 
     if "choices" in f.metadata:
         ok = value in f.metadata["choices"]
         return None if ok else DesignError(path, value, f"one of {', '.join(f.metadata['choices'])}")
-    if isinstance(value, bool) or "min" not in f.metadata:
+    if "min" not in f.metadata:  # a switch
         return None if isinstance(value, bool) else DesignError(path, value, "true or false")
+    if isinstance(value, bool):  # an int to Python, but no one means true for 1 kg
+        return DesignError(path, value, "a number, not true or false")
     if not isinstance(value, (int, float)) or not math.isfinite(value):
         return DesignError(path, value, "a finite number")
     lo, hi = _bounds(values, path) if geometric else (float(f.metadata["min"]), float(f.metadata["max"]))
