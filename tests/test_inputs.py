@@ -363,6 +363,9 @@ def test_every_bad_option_is_refused_before_work(tmp_path, base, no_work, monkey
                   ["--out", str(tmp_path / "x.png") + "/"]):
         _refused(["render", "--controller", "scripted"] + extra)
     _refused(["train", "base", "--out", str(a_file)])
+    seed = json.loads((base / "checkpoint.json").read_text())["trpo"]["seed"]  # a resume keeps the run's settings
+    said = _refused(["train", "base", "--out", str(base), "--seed", str(seed + 1)])
+    assert "a resumed run keeps its settings" in said
     _refused(["train", "base", "--batch", "0", "--out", str(tmp_path / "b")])
     _refused(["train", "base", "--stop-after", "no-such-stage", "--out", str(tmp_path / "b")])
     _refused(["train", "base", "--start-at", "no-such-stage", "--init", str(base), "--out", str(tmp_path / "b")])

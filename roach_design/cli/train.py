@@ -69,7 +69,8 @@ def _stage_iterations(items: tuple[str, ...]) -> dict[str, int]:
 @click.option("--iterations", "stage_iterations", multiple=True, metavar="STAGE=N",
               help="run this TRPO stage for exactly N iterations (repeatable); on a finished run's folder "
                    "not yet selected (--no-select), its last stage runs on to N")
-def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_std, max_kl, select, init_dir,
+@click.pass_context
+def train_base_cmd(ctx, curriculum, out_dir, seed, workers, batch_actions, init_log_std, max_kl, select, init_dir,
                    stop_after, start_at, stage_iterations) -> None:
     """Run (or resume) the curriculum; per-iteration log in OUT/log.parquet."""
     console = Console(stderr=True)
@@ -81,6 +82,8 @@ def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_s
         check(init_dir, "--init")
     if (Path(out_dir) / "checkpoint.json").exists():
         check(out_dir, "--out")  # resuming: the checkpoint there must load
+        _check_resume(ctx, out_dir, {"seed": seed, "batch_actions": batch_actions, "init_log_std": init_log_std,
+                                     "max_kl": max_kl})
 
     def show(row: dict) -> None:
         if "mean_return" not in row:
@@ -98,6 +101,18 @@ def train_base_cmd(curriculum, out_dir, seed, workers, batch_actions, init_log_s
     if select and stop_after is None and not read_meta(out_dir).get("curriculum_complete"):
         select_stage(out_dir, stages, workers=workers)
     click.echo(f"checkpoint: {out_dir}")
+
+
+def _check_resume(ctx: click.Context, out_dir: str, given: dict[str, object]) -> None:
+    """A resumed run keeps its own settings: an option given that differs from them would be
+    dropped without a word, so it is refused (the same value is fine: a resume command may repeat)."""
+    trained = read_meta(out_dir, "--out")["trpo"]
+    for key, value in given.items():  # --init and --start-at may repeat the command that was killed
+        explicit = ctx.get_parameter_source(key) is not click.core.ParameterSource.DEFAULT
+        if explicit and key in trained and trained[key] != value:
+            option = "--" + {"batch_actions": "batch"}.get(key, key).replace("_", "-")
+            raise OptionError(option, value, f"this run's own {trained[key]!r} (a resumed run keeps its "
+                                             "settings), or a new --out")
 
 
 @train.command("select")
