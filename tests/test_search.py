@@ -366,6 +366,19 @@ def test_train_finetune_reproduces_a_trials_weights_bit_for_bit(tiny_study, tmp_
         assert sorted(a.files) == sorted(b.files)
         for k in a.files:
             assert np.array_equal(a[k], b[k]), k
+    # a trial over several arenas and drawn physics: its spec gives the task, conditions and draws
+    spread = tmp_path / "spread.toml"
+    spread.write_text(spec.read_text().replace("horizon_s = 2.0\n", 'horizon_s = 2.0\nobstacles = ["step:0.04", '
+                                               '"step:0.05"]\n[task.randomize]\nfloor_friction = [0.7, 1.3]\n'))
+    studies.create("spread", spread)
+    t2 = studies.run("spread", 1, sampling_workers=0).trials[0]
+    d2 = studies.run_dir("spread") / "trials" / f"{t2.number:06d}"
+    by_spec = subprocess.run([sys.executable, "-m", "roach_design.cli", "train", "finetune", "--policy", s.base_policy,
+                              "--design", str(d2 / "design" / "design.toml"), "--spec", str(spread), "--workers", "2",
+                              "--out", str(tmp_path / "by-spec")], capture_output=True, text=True)
+    assert by_spec.returncode == 0, by_spec.stderr
+    with np.load(d2 / "policy" / "weights.npz") as a, np.load(tmp_path / "by-spec" / "weights.npz") as b:
+        assert all(np.array_equal(a[k], b[k]) for k in a.files)
     again = subprocess.run(res.args, capture_output=True, text=True)  # the same command: its result is there
     assert again.returncode == 0 and "already done" in again.stdout, again.stderr
     same = subprocess.run([sys.executable, "-m", "roach_design.cli", "train", "finetune", "--policy", str(out),

@@ -30,7 +30,9 @@ from roach_design.cli.common import (
 from roach_design.core.errors import OptionError
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.evaluation.selection import VALIDATION_EPISODES, select_stage
+from roach_design.sim.sampling import Sampler
 from roach_design.sim.tasks import SCENARIO_STARTS
+from search.spec import load_spec
 
 
 @click.group()
@@ -142,28 +144,44 @@ def train_select_cmd(out_dir, curriculum, episodes, workers) -> None:
 @click.option("--seed", default=FineTuneTask.seed, show_default=True, type=SEED)
 @finetune_max_kl_option
 @click.option("--workers", default=SAMPLING_WORKERS, show_default=True, type=WORKERS)
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False),
+              help="fine-tune as this study spec's trials do: its budget, seed, KL, start, horizon, arena "
+                   "conditions and per-episode physics (the task options are then the spec's)")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
-def train_finetune_cmd(policy_dir, design_path, iterations, batch_actions, scenario, horizon_s, seed, max_kl, workers,
-                       out_dir) -> None:
+@click.pass_context
+def train_finetune_cmd(ctx, policy_dir, design_path, iterations, batch_actions, scenario, horizon_s, seed, max_kl,
+                       workers, spec_path, out_dir) -> None:
     """A short TRPO fine-tune of a checkpoint on a design: the same task a study trial runs.
 
-    With a trial's design.toml and its spec's budget and seed, this reproduces the
-    trial's fine-tuned weights bit for bit.
+    With a trial's design.toml and --spec its study's spec (or, for a spec of one arena and
+    no drawn physics, the spec's budget and seed as options), this reproduces the trial's
+    fine-tuned weights bit for bit.
     """
     check(policy_dir)  # a clear error before any work if this is not a whole checkpoint for the robots
     if Path(out_dir).resolve() == Path(policy_dir).resolve():
         raise OptionError("--out", out_dir, "a folder other than --policy (the source checkpoint is kept)")
     check_writable_dir("--out", out_dir)
     design = load_design(design_path)
-    task = FineTuneTask(iterations=iterations, batch_actions=batch_actions, scenario=scenario, horizon_s=horizon_s,
-                        seed=seed, max_kl=max_kl)
+    conditions = [design]
+    if spec_path is not None:
+        for name in ("iterations", "batch_actions", "scenario", "horizon_s", "seed", "max_kl"):
+            if ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT:
+                raise OptionError("--spec", spec_path, f"no {name} option beside it (the spec's trials set their "
+                                                       "task; give one or the other)")
+        spec = load_spec(spec_path)
+        task, conditions = spec.finetune_task(), spec.conditions(design)
+        design = conditions[0]  # a trial's design.toml is its first condition already
+    else:
+        task = FineTuneTask(iterations=iterations, batch_actions=batch_actions, scenario=scenario,
+                            horizon_s=horizon_s, seed=seed, max_kl=max_kl)
     if finished(out_dir, policy_dir, design, task):  # the same command again: its result is there
         click.echo(f"checkpoint: {out_dir} (this fine-tune, already done)")
         return
     if any((Path(out_dir) / f).exists() for f in (META, WEIGHTS)):  # another checkpoint is never overwritten
         raise OptionError("--out", out_dir, "a new or empty folder (this one holds another checkpoint, which the "
                                             "fine-tune would overwrite)")
-    fine_tune(policy_dir, design, task, out_dir, workers=workers,
-              report=lambda i, r: click.echo(f"it {i:>3} return {r['mean_return']:8.2f} "
-                                             f"success {r['success_estimate']:5.1%}", err=True))
+    with Sampler(design, task.env_config(), n_workers=workers, conditions=conditions) as sampler:  # a trial's pool
+        fine_tune(policy_dir, design, task, out_dir, sampler=sampler,
+                  report=lambda i, r: click.echo(f"it {i:>3} return {r['mean_return']:8.2f} "
+                                                 f"success {r['success_estimate']:5.1%}", err=True))
     click.echo(f"checkpoint: {out_dir}")
