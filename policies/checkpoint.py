@@ -6,6 +6,7 @@ everything back, so a checkpoint from an untrusted source cannot run code.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -75,7 +76,8 @@ def trained_on() -> dict[str, Any]:
 
 
 def save(algo: TRPO, directory: str | Path, meta: dict[str, Any] | None = None) -> Path:
-    """Write atomically: a crash leaves the previous checkpoint, never half of one."""
+    """Each file is written whole or not at all; a kill between the two replacements leaves new
+    weights beside the old metadata, which ``load`` refuses by the weights' digest kept in it."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     tmp = d / (WEIGHTS + ".tmp.npz")
@@ -83,7 +85,8 @@ def save(algo: TRPO, directory: str | Path, meta: dict[str, Any] | None = None) 
     # what the weights are (format, sizes, iteration, config) always comes from the trainer
     info = {**(meta or {}), "format": FORMAT, "obs_dim": algo.policy.obs_dim, "act_dim": algo.policy.act_dim,
             "iteration": algo.iteration, "trpo": algo.config.to_dict(), "norm_frozen": algo.norm_frozen,
-            "critic_trained": algo.critic_trained, "machine": trained_on()}
+            "critic_trained": algo.critic_trained, "machine": trained_on(),
+            "weights_sha256": hashlib.sha256(tmp.read_bytes()).hexdigest()}
     tmp_meta = d / (META + ".tmp")
     tmp_meta.write_text(json.dumps(info, indent=2) + "\n")
     os.replace(tmp, d / WEIGHTS)
@@ -184,6 +187,11 @@ def load(directory: str | Path, config: TRPOConfig | None = None, option: str = 
     except (KeyError, RuntimeError, ValueError) as exc:  # missing arrays, wrong shapes
         raise CheckpointError(option, str(d / WEIGHTS),
                               f"weights that match {META} ({type(exc).__name__}: {str(exc)[:200]})") from None
+    want = meta.get("weights_sha256")  # checkpoints written before it was kept have none
+    if want is not None and hashlib.sha256((d / WEIGHTS).read_bytes()).hexdigest() != want:
+        raise CheckpointError(option, str(d / WEIGHTS), f"the weights its {META} was written with (their sha256 "
+                                                        "differs: a save stopped between its two files, or one "
+                                                        "file was replaced by hand)")
     algo.iteration = int(meta["iteration"])
     algo.norm_frozen = bool(meta.get("norm_frozen", False))
     algo.critic_trained = bool(meta.get("critic_trained", False))

@@ -25,7 +25,7 @@ from click.testing import CliRunner
 
 from policies import checkpoint
 from policies.curriculum import load_curriculum
-from policies.trpo import TRPO
+from policies.trpo import TRPO, TRPOConfig
 from roach_design.cli import main
 from roach_design.core.errors import SpecError
 from roach_design.sim import env as env_module
@@ -159,6 +159,13 @@ def _broken_checkpoints(tmp_path, base) -> dict[str, str]:
     (mixed / checkpoint.WEIGHTS).write_bytes((other / checkpoint.WEIGHTS).read_bytes())
     (mixed / checkpoint.META).write_text(meta)
     out["weights-of-another-size"] = str(mixed)
+    # a later save's weights beside the metadata before them: a kill between the two files
+    later = checkpoint.save(TRPO(OBS_DIM, ACT_DIM, TRPOConfig(seed=1)), tmp_path / "ck" / "later")
+    torn = tmp_path / "ck" / "weights-newer-than-metadata"
+    torn.mkdir()
+    (torn / checkpoint.WEIGHTS).write_bytes((later / checkpoint.WEIGHTS).read_bytes())
+    (torn / checkpoint.META).write_text(meta)
+    out["weights-newer-than-metadata"] = str(torn)
     return out
 
 
@@ -322,6 +329,7 @@ def test_every_broken_checkpoint_is_refused(tmp_path, base, no_work, monkeypatch
     for name, ck in _broken_checkpoints(tmp_path, base).items():
         said = _refused(["evaluate", "--policy", ck, "--episodes", "1"])
         assert "allow_pickle" not in said and "unsafe" not in said, (name, said)  # numpy's advice fits no option here
+        assert name != "weights-newer-than-metadata" or "sha256 differs" in said, said
         _refused(["render", "--policy", ck, "--out", str(tmp_path / "r.png")])
         _refused(["train", "finetune", "--policy", ck, "--out", str(tmp_path / "ft")])
         _refused(["train", "select", "--out", ck])
