@@ -138,6 +138,7 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
                for k in sorted(set(defaults) - (known - {"name"}))]
     base = _checked("defaults", {k: v for k, v in defaults.items() if k in known - {"name"}}, errors)
     stages, seen = [], []  # seen: every stage's name so far, mistaken stages' too
+    inherited: dict[tuple[str, str, str], list[int]] = {}  # a [defaults] value's mistake: the stages it hit
     for i, own in enumerate(data.get("stage", [])):
         if not isinstance(own, dict):
             errors.append(SpecError(f"stage[{i}]", own, "a [[stage]] table"))
@@ -156,7 +157,15 @@ def load_curriculum(path: str | Path | None = None) -> list[Stage]:
                 stage = _stage(i, raw)
                 if not alone:
                     stages.append(stage)
-        errors += mistakes
+        for m in mistakes:  # a value the stage took from [defaults] is named there, once
+            key = m.path.removeprefix(f"stage[{i}].")
+            if key in base and key not in own:
+                inherited.setdefault((key, repr(m.value), m.allowed), []).append(i)
+            else:
+                errors.append(m)
+    for (key, _, allowed), hit in inherited.items():
+        which = f"stages {', '.join(map(str, hit))} take" if len(hit) > 1 else f"stage {hit[0]} takes"
+        errors.append(SpecError(f"defaults.{key}", base[key], f"{allowed} ({which} it from [defaults])"))
     raise_all(errors)
     if not stages:
         raise SpecError("--curriculum", str(p), "at least one [[stage]]")

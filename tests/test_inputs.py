@@ -226,6 +226,17 @@ def test_a_curriculum_with_several_mistakes_lists_every_one(tmp_path) -> None:
                                               "stage[0].max_iterations", "stage[1].name", "stage[2].kind"]
 
 
+def test_a_defaults_mistake_is_named_in_defaults_once(tmp_path) -> None:
+    """A [defaults] value that fails in every stage taking it is one mistake of [defaults], with the
+    stages it reached, not one of each stage's; a stage that sets the field itself answers for it."""
+    err = _curriculum_mistakes(tmp_path, '[defaults]\nobstacle = "stairs"\nmin_iterations = 60\n[[stage]]\n'
+                               'name = "a"\nmax_iterations = 50\n[[stage]]\nname = "b"\nmax_iterations = 50\n'
+                               '[[stage]]\nname = "c"\nobstacle = "wall"\nmin_iterations = 1\n')
+    assert sorted(e.path for e in err.errors()) == ["defaults.min_iterations", "defaults.obstacle",
+                                                    "stage[2].obstacle"]
+    assert "(stages 0, 1 take it from [defaults])" in str(err)
+
+
 def test_a_stage_mistake_names_the_stage_field(tmp_path) -> None:
     """Not the Design's or the environment's field that the stage's value reached."""
     err = _curriculum_mistakes(tmp_path, '[[stage]]\nname = "a"\nstep_height_m = 0.15\nreward = "r9"\n'
