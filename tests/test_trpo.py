@@ -147,21 +147,25 @@ class _Stop(Exception):
     pass
 
 
+def _killed_in_second_stage(out, cur, cfg) -> None:
+    """A TINY run stopped by an exception after its third iteration, as a kill would stop it."""
+    seen = []
+
+    def interrupt(row):
+        seen.append(row)
+        if len(seen) == 3:  # in the middle of the second stage
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        train_base(out, cur, cfg, workers=0, progress=interrupt)
+
+
 def test_training_resumes_after_an_interruption_to_the_same_result(tmp_path) -> None:
     cur = tmp_path / "cur.toml"
     cur.write_text(TINY)
     cfg = TRPOConfig(batch_actions=200, seed=1)
     straight = train_base(tmp_path / "straight", cur, cfg, workers=0)
-
-    seen = []
-
-    def interrupt(row):
-        seen.append(row)
-        if len(seen) == 3:  # killed in the middle of the second stage
-            raise _Stop
-
-    with pytest.raises(_Stop):
-        train_base(tmp_path / "resumed", cur, cfg, workers=0, progress=interrupt)
+    _killed_in_second_stage(tmp_path / "resumed", cur, cfg)
     resumed = train_base(tmp_path / "resumed", cur, cfg, workers=0)
     import pandas as pd
 
@@ -198,15 +202,7 @@ def test_a_resume_keeps_to_the_stages_it_trained_and_to_stop_after(tmp_path) -> 
     cur = tmp_path / "cur.toml"
     cur.write_text(TINY)
     cfg = TRPOConfig(batch_actions=200, seed=1)
-    seen = []
-
-    def interrupt(row):
-        seen.append(row)
-        if len(seen) == 3:  # killed in the middle of the second stage
-            raise _Stop
-
-    with pytest.raises(_Stop):
-        train_base(tmp_path / "run", cur, cfg, workers=0, progress=interrupt)
+    _killed_in_second_stage(tmp_path / "run", cur, cfg)
     log = pd.read_parquet(tmp_path / "run" / "log.parquet")["stage"].tolist()
     assert train_base(tmp_path / "run", cur, cfg, workers=0, stop_after="flat") == tmp_path / "run"
     assert pd.read_parquet(tmp_path / "run" / "log.parquet")["stage"].tolist() == log  # nothing trained
