@@ -18,6 +18,7 @@ from typing import Any
 import optuna
 import pyarrow as pa
 
+from roach_design.core.errors import UserError
 from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
 from roach_design.evaluation.evaluate import evaluate, reached
@@ -134,7 +135,11 @@ def run_confirmation(study: optuna.Study, spec: StudySpec, run_dir: Path, sampli
     done = {}
     for h, c in study.user_attrs.get(CONFIRM_ATTR, {}).items():
         # records from before settings were kept have none, and stay; stale ones go, with their rows
-        if c.get("settings") is None or c["settings"] == confirm_settings(spec, c["params"]):
+        try:
+            same = c.get("settings") is None or c["settings"] == confirm_settings(spec, c["params"])
+        except UserError:  # its design no longer builds under today's rules: not this spec's confirmation
+            same = False
+        if same:
             done[h] = c
         else:
             (run_dir / "results" / "confirmations" / f"part-{h}.parquet").unlink(missing_ok=True)
