@@ -127,21 +127,25 @@ def bench_trpo_gym(env_id: str = "InvertedDoublePendulum-v5", steps: int = 100_0
     torch.set_num_threads(1)
     cfg = dict(batch_actions=2048, discount=0.99, gae_lambda=0.95, max_kl=0.01, cg_iters=15, cg_damping=0.1,
                value_lr=1e-3, value_epochs=10, value_minibatch=128, init_log_std=0.0, fisher_subsample=1)
-    def ours(seed: int, normalise: bool) -> tuple[float, float]:
+    def ours(seed: int, normalise: bool) -> tuple[float, float, int]:
         env = _GymEnv(env_id)
         algo = TRPO(env.obs_dim, env.act_dim, TRPOConfig(seed=seed, **cfg))
         algo.critic_trained = True  # sb3-contrib starts from an unfitted critic too: the same start
         algo.norm_frozen = not normalise  # frozen at its start: the identity, clipped at +-10 (RunningNorm.clip)
-        sampler, t0 = LocalSampler(env), time.perf_counter()
-        while algo.iteration * cfg["batch_actions"] < steps:
-            algo.train_iteration(sampler).pop("_paths")
+        sampler, t0, actions = LocalSampler(env), time.perf_counter(), 0
+        # the budget in actions taken, as sb3-contrib counts it: a batch of whole paths holds at
+        # least batch_actions, so counting iterations gave this TRPO about 9% more samples
+        while actions < steps:
+            stats = algo.train_iteration(sampler)
+            stats.pop("_paths")
+            actions += int(stats["actions"])
         seconds = time.perf_counter() - t0
-        return _gym_return(algo.actor(deterministic=True).act, env, eval_episodes, seed), seconds
+        return _gym_return(algo.actor(deterministic=True).act, env, eval_episodes, seed), seconds, actions
 
     rows = []
     for seed in range(seeds):
-        ours_return, ours_s = ours(seed, normalise=False)
-        ours_norm_return, ours_norm_s = ours(seed, normalise=True)
+        ours_return, ours_s, ours_actions = ours(seed, normalise=False)
+        ours_norm_return, ours_norm_s, _ = ours(seed, normalise=True)
         peer_env = _GymEnv(env_id)
         model = PeerTRPO("MlpPolicy", peer_env.env, n_steps=2048, gamma=0.99, gae_lambda=0.95, target_kl=0.01,
                          cg_max_steps=15, cg_damping=0.1, n_critic_updates=10, batch_size=128, learning_rate=1e-3,
@@ -154,7 +158,8 @@ def bench_trpo_gym(env_id: str = "InvertedDoublePendulum-v5", steps: int = 100_0
 
         peer = _gym_return(peer_act, peer_env, eval_episodes, seed)
         rows.append({"seed": seed, "ours_return": ours_return, "ours_s": ours_s, "ours_norm_return": ours_norm_return,
-                     "ours_norm_s": ours_norm_s, "peer_return": peer, "peer_s": peer_s})
+                     "ours_norm_s": ours_norm_s, "peer_return": peer, "peer_s": peer_s,
+                     "ours_actions": ours_actions, "peer_actions": int(model.num_timesteps)})
     mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "seed"}
     return {"env": env_id, "steps": steps, "seeds": rows, **mean,
             "return_ratio": mean["ours_return"] / mean["peer_return"] if mean["peer_return"] else None,

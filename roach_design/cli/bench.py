@@ -94,8 +94,9 @@ def bench_trpo_cmd(workers: int, seed: int, gym_id: str | None, steps: int, seed
             click.echo(_json(res))
             return
         for r in res["seeds"]:
-            click.echo(f"seed {r['seed']}: ours {r['ours_return']:8.1f} in {r['ours_s']:5.0f} s   "
-                       f"sb3-contrib {r['peer_return']:8.1f} in {r['peer_s']:5.0f} s   "
+            click.echo(f"seed {r['seed']}: ours {r['ours_return']:8.1f} in {r['ours_s']:5.0f} s "
+                       f"({r['ours_actions']:,} actions)   sb3-contrib {r['peer_return']:8.1f} in "
+                       f"{r['peer_s']:5.0f} s ({r['peer_actions']:,})   "
                        f"(ours with its obs normaliser {r['ours_norm_return']:8.1f} in {r['ours_norm_s']:5.0f} s)")
         click.echo(f"mean: ours {res['ours_return']:.1f}, sb3-contrib {res['peer_return']:.1f} (ratio "
                    f"{res['return_ratio']:.2f}, target >= 0.9); wall time ratio {res['time_ratio']:.2f} (target <= 1); "
