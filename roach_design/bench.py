@@ -25,7 +25,7 @@ from roach_design.core.limits import SAMPLING_WORKERS
 from roach_design.core.seeding import path_seed
 from roach_design.core.task import condition_name
 from roach_design.evaluation.evaluate import evaluate, paired, reached
-from roach_design.evaluation.stats import mean_over_draws, paired_difference, se_of, wilson_interval
+from roach_design.evaluation.stats import mean_over_draws, paired_difference, se_of, verdict, wilson_interval
 from roach_design.sim.env import ACT_DIM, FRAME_SKIP, ClimbEnv, EnvConfig
 from roach_design.sim.obs import OBS_DIM
 from roach_design.sim.sampling import Actor, Sampler, run_path
@@ -252,7 +252,7 @@ def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, s
                         # per episode in seed order, so two runs can be paired (compare_panels)
                         "zero_shot_outcomes": _bits(reached(zero)), "fine_tuned_outcomes": _bits(reached(tuned))})
     mean = panel_mean(rows)
-    worse = [r["design"] for r in rows if r["ci95"][1] < 0]
+    worse = [r["design"] for r in rows if verdict(r["ci95"], r["mcnemar_p"]) == "worse"]  # interval and McNemar
     out = {"policy": str(policy), "policy_weights_sha256": weights_digest(policy), "episodes": episodes,
            "seed": seed, "finetune": task.__dict__, "designs": rows,
            "mean_difference": mean["difference"], "mean_ci95": mean["ci95"], "mean_mcnemar_p": mean["mcnemar_p"],

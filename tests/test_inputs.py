@@ -267,7 +267,8 @@ def test_a_hand_edited_bench_run_is_refused_with_what_it_lacks(tmp_path) -> None
               "row-an-int": {**good, "designs": [3]}, "no-name": {**good, "designs": [{**row, "design": None}]},
               "short-outcomes": {**good, "designs": [{**row, "fine_tuned_outcomes": "0"}]},
               "letters": {**good, "designs": [{**row, "fine_tuned_outcomes": "xx"}]},
-              "empty-finetune": {**good, "finetune": {}}}
+              "empty-finetune": {**good, "finetune": {}},
+              "difference-not-its-outcomes": {**good, "designs": [{**row, "difference": 0.5}]}}
     ok, other = tmp_path / "ok.json", tmp_path / "other-draw.json"
     ok.write_text(json.dumps(good))
     other.write_text(json.dumps({**good, "seed": 2, "finetune": {**good["finetune"], "seed": 1}}))

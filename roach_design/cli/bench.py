@@ -238,6 +238,12 @@ def _check_run(path: str, run: dict) -> None:
             if v is not None and not (isinstance(v, str) and len(v) == episodes and set(v) <= {"0", "1"}):
                 raise OptionError(at(f"designs.{d['design']}.{key}"), v,
                                   f"a string of {episodes} 0s and 1s, one an episode")
+        if "difference" in d and d.get("zero_shot_outcomes") and d.get("fine_tuned_outcomes"):
+            # a draw's mean reads the difference, its interval the outcomes: they must be one fact
+            kept = (d["fine_tuned_outcomes"].count("1") - d["zero_shot_outcomes"].count("1")) / episodes
+            if abs(kept - d["difference"]) > 1e-9:
+                raise OptionError(at(f"designs.{d['design']}.difference"), d["difference"],
+                                  f"the difference its outcomes give ({kept:+.4f})")
 
 
 @bench.command("compare")
