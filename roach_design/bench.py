@@ -256,7 +256,8 @@ def bench_finetune(panel: str | Path, policy: str | Path, episodes: int = 200, s
     out = {"policy": str(policy), "policy_weights_sha256": weights_digest(policy), "episodes": episodes,
            "seed": seed, "finetune": task.__dict__, "designs": rows,
            "mean_difference": mean["difference"], "mean_ci95": mean["ci95"], "mean_mcnemar_p": mean["mcnemar_p"],
-           "significantly_worse": worse, "max_finetune_s": max(r["finetune_s"] for r in rows)}
+           "significantly_worse": worse, "max_finetune_s": max(r["finetune_s"] for r in rows),
+           "same_as": same_as}  # designs not run again: the same model as an earlier one (under the task)
     if study is not None:  # absent without one, so runs from before it pair and pool with later plain runs
         out["spec"] = str(spec)
         out["task"] = {"fixed": study.fixed,

@@ -306,6 +306,7 @@ def test_bench_finetune_with_a_spec_runs_each_design_as_that_studys_trials_do(tm
     assert evals == [(c, "II", 2.0, conditions, trial_task.randomize) for c in (0.002, 0.002, 0.001, 0.001)]
     assert [r["design"] for r in out["designs"]] == ["default", "thin-plate"]
     assert out["task"] == {"fixed": {"robot.k_rel": 9.74}, "conditions": conditions, "same_as": {"narrow": "default"}}
+    assert out["same_as"] == {"narrow": "default"}  # written with or without a spec
     assert out["spec"] == str(spec) and out["finetune"]["horizon_s"] == 2.0 and out["policy"] == str(tmp_path / "base")
     text = CliRunner().invoke(main, [*args, "--max-kl", "0.01"], catch_exceptions=False).output
     assert tasks[-1].max_kl == 0.01  # given, --max-kl overrides the spec's

@@ -173,9 +173,9 @@ def bench_finetune_cmd(ctx, panel, policy_dir, episodes, seed, finetune_seed, ma
         click.echo(f"as {res['spec']}'s trials: {f['iterations']} x {f['batch_actions']:,} actions, "
                    f"{f['scenario']} task, {f['horizon_s']:g} s, {len(t['conditions'])} conditions "
                    f"({'; '.join(t['conditions'])})" + (f", physics drawn per episode ({drawn})" if drawn else ""))
-        for name, other in t["same_as"].items():
-            click.echo(f"{name}: the same as {other} under this task (the fields it changes are the task's), "
-                       "so not run again")
+    for name, other in res["same_as"].items():  # the panel mean is over the designs run, not these
+        why = "under this task (the fields it changes are the task's)" if "task" in res else "(the same fields)"
+        click.echo(f"{name}: the same as {other} {why}, so not run again")
     click.echo(f"{res['episodes']} episodes of seed {res['seed']} a design, fine-tune seed {res['finetune']['seed']}, "
                f"KL {res['finetune']['max_kl']:g}: "
                f"mean difference {res['mean_difference']:+.1%} [{res['mean_ci95'][0]:+.1%}, "
