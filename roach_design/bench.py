@@ -33,6 +33,7 @@ from roach_design.sim.scripted import LoneRunner, ScriptedClimber
 from roach_design.sim.tasks import env_config_for
 from search import study as studies
 from search.spec import StudySpec, load_spec
+from search.store import ResultStore
 
 RATIO_TARGET = 0.8  # env sampling against bare mj_step on the same cores
 BATCH_TARGET_S = 3.5  # one TRPO batch on 2 cores
@@ -478,6 +479,8 @@ def bench_pruning(spec_path: str, trials: int = 30, top: int = 3) -> dict[str, A
         full = {t.number: t.values[0] for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE}
         pruned = [t for t in st.trials if t.state == optuna.trial.TrialState.PRUNED]
         rerun_s = 0.0
+        rows = ResultStore(studies.run_dir("pruned") / "results").read_trials().to_pandas()
+        partial_s = float(rows.loc[rows["state"] == "PRUNED", "total_s"].sum())  # what the pruned trials spent
         if pruned:  # the same designs to the end, in a study that never prunes
             spec_off = Path(tmp) / "off.toml"
             spec_off.write_text(re.sub(r'(\[pruner\][^\[]*?kind\s*=\s*)"[^"]*"', r'\g<1>"none"', text, flags=re.S))
@@ -485,16 +488,18 @@ def bench_pruning(spec_path: str, trials: int = 30, top: int = 3) -> dict[str, A
             again, _ = studies.load("rerun")
             for t in pruned:
                 again.enqueue_trial(t.params, user_attrs={"pruned_as": t.number})
-            t1 = time.perf_counter()
             again = studies.run("rerun", len(pruned) + 1)  # the baseline first, then the pruned designs
-            rerun_s = time.perf_counter() - t1
+            redo = ResultStore(studies.run_dir("rerun") / "results").read_trials().to_pandas()
+            rerun_s = float(redo.loc[redo["trial"] > 0, "total_s"].sum())  # the pruned designs run whole
             for t in again.trials:
                 if "pruned_as" in t.user_attrs and t.state == optuna.trial.TrialState.COMPLETE:
                     full[t.user_attrs["pruned_as"]] = t.values[0]
     ranked = sorted(full, key=lambda n: -full[n])[:top]
     lost = [n for n in ranked if n in {t.number for t in pruned}]
     hours = pruned_s / 3600.0
-    unpruned_hours = (pruned_s + rerun_s) / 3600.0
+    # without pruning: the study's time, less what the pruned trials spent, plus those designs run
+    # whole (the re-run's baseline left out); the pruner's own checks inside kept trials stay in
+    unpruned_hours = (pruned_s - partial_s + rerun_s) / 3600.0
     return {"trials": trials, "pruned": len(pruned), "pruned_in_top": lost, "top": top,
             "top_designs": {n: full[n] for n in ranked},
             "trials_per_hour_with_pruning": trials / hours,
