@@ -417,10 +417,11 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
     from roach_design.bench import panel_mean
     from roach_design.cli import main
 
-    outcomes = {"fine_tuned_outcomes": "1111100000", "zero_shot_outcomes": "1110000000"}
+    up = {"fine_tuned_outcomes": "1" * 10 + "0" * 40, "zero_shot_outcomes": "0" * 50}  # +10 of 50: +0.2
+    down = {"fine_tuned_outcomes": "0" * 50, "zero_shot_outcomes": "1" * 6 + "0" * 44}  # -6 of 50: -0.12
     runs = {"a": _draw(1, 0, [0.0, 0.0]), "b": _draw(2, 1, [0.0, 0.04]),
-            "c": _draw(4, 3, [0.2, -0.12], designs=[{"design": "d0", "difference": 0.2, **outcomes},
-                                                     {"design": "d1", "difference": -0.12, **outcomes}]),
+            "c": _draw(4, 3, [0.2, -0.12], designs=[{"design": "d0", "difference": 0.2, **up},
+                                                     {"design": "d1", "difference": -0.12, **down}]),
             "same_seed": _draw(2, 5, [0.0, 0.0]), "same_ft_seed": _draw(5, 1, [0.0, 0.0]),
             "kl": _draw(6, 6, [0.0, 0.0], kl=0.03), "panel": _draw(7, 7, [0.0]),
             "lambda": {**_draw(17, 17, [0.0, 0.0]), "finetune": {**_draw(17, 17, [])["finetune"], "gae_lambda": "0.9"}},
@@ -433,6 +434,7 @@ def test_bench_draws_pools_fresh_draws_with_a_t_interval_and_refuses_dependent_o
             "no_seed": {k: v for k, v in _draw(11, 11, [0.0, 0.0]).items() if k != "seed"}}
     files = {}
     for name, run in runs.items():
+        run["episodes"] = 50  # so -0.12 is a count of episodes, as c's outcomes say
         files[name] = tmp_path / f"{name}.json"
         files[name].write_text(json.dumps(run))
     files["not_json"], files["a_list"] = tmp_path / "not_json.json", tmp_path / "a_list.json"
