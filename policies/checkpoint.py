@@ -7,6 +7,7 @@ everything back, so a checkpoint from an untrusted source cannot run code.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 from pathlib import Path
@@ -80,13 +81,15 @@ def save(algo: TRPO, directory: str | Path, meta: dict[str, Any] | None = None) 
     weights beside the old metadata, which ``load`` refuses by the weights' digest kept in it."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    np.savez(buf, **_to_arrays(algo))
     tmp = d / (WEIGHTS + ".tmp.npz")
-    np.savez(tmp, **_to_arrays(algo))
+    tmp.write_bytes(buf.getvalue())
     # what the weights are (format, sizes, iteration, config) always comes from the trainer
     info = {**(meta or {}), "format": FORMAT, "obs_dim": algo.policy.obs_dim, "act_dim": algo.policy.act_dim,
             "iteration": algo.iteration, "trpo": algo.config.to_dict(), "norm_frozen": algo.norm_frozen,
             "critic_trained": algo.critic_trained, "machine": trained_on(),
-            "weights_sha256": hashlib.sha256(tmp.read_bytes()).hexdigest()}
+            "weights_sha256": _sha256(buf.getvalue())}
     tmp_meta = d / (META + ".tmp")
     tmp_meta.write_text(json.dumps(info, indent=2) + "\n")
     os.replace(tmp, d / WEIGHTS)
@@ -116,10 +119,21 @@ def read_meta(directory: str | Path, option: str = "--policy") -> dict[str, Any]
     return meta
 
 
-def _arrays(d: Path, option: str) -> dict[str, np.ndarray]:
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def weights_digest(directory: str | Path) -> str:
+    """A checkpoint's weights by content: a base replaced in place is another base."""
+    return _sha256((Path(directory) / WEIGHTS).read_bytes())
+
+
+def _arrays(d: Path, option: str) -> tuple[dict[str, np.ndarray], str]:
+    """The weights archive's arrays and its sha256, from one read of the file."""
     try:
-        with np.load(d / WEIGHTS, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        data = (d / WEIGHTS).read_bytes()
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}, _sha256(data)
     except Exception as exc:  # zero bytes (EOFError), truncated (BadZipFile), garbage, pickled objects
         raise CheckpointError(option, str(d / WEIGHTS), f"a complete weights archive ({_unreadable(exc)})") from None
 
@@ -177,7 +191,7 @@ def load(directory: str | Path, config: TRPOConfig | None = None, option: str = 
         raise CheckpointError(option, str(d / META), f"the trainer settings of this version ({exc})") from None
     robot = (meta["obs_dim"], meta["act_dim"]) == (OBS_DIM, ACT_DIM)
     algo = robot_trpo(cfg) if robot else TRPO(meta["obs_dim"], meta["act_dim"], cfg)
-    arrays = _arrays(d, option)
+    arrays, digest = _arrays(d, option)
     if bad := [k for k, v in arrays.items() if v.dtype.kind in "fc" and not np.isfinite(v).all()]:
         # a diverged run's weights: every action would be NaN and the simulation would stop at once
         raise CheckpointError(option, str(d / WEIGHTS), f"finite weights ({', '.join(bad[:3])}"
@@ -188,7 +202,7 @@ def load(directory: str | Path, config: TRPOConfig | None = None, option: str = 
         raise CheckpointError(option, str(d / WEIGHTS),
                               f"weights that match {META} ({type(exc).__name__}: {str(exc)[:200]})") from None
     want = meta.get("weights_sha256")  # checkpoints written before it was kept have none
-    if want is not None and hashlib.sha256((d / WEIGHTS).read_bytes()).hexdigest() != want:
+    if want is not None and digest != want:
         raise CheckpointError(option, str(d / WEIGHTS), f"the weights its {META} was written with (their sha256 "
                                                         "differs: a save stopped between its two files, or one "
                                                         "file was replaced by hand)")

@@ -8,7 +8,6 @@ policy's normaliser frozen and its exploration noise capped.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections.abc import Callable
@@ -18,6 +17,7 @@ from typing import Any
 import torch
 
 from policies import checkpoint
+from policies.checkpoint import weights_digest
 from policies.finetune_task import FineTuneTask
 from policies.train import success_estimate
 from policies.trpo import TRPO, TRPOConfig
@@ -39,11 +39,6 @@ def finished(out_dir: str | Path, policy_dir: str | Path, design: Design, task: 
         return False
     return (meta.get("base_weights_sha256") == weights_digest(policy_dir) and
             meta.get("design_hash") == design.digest() and meta.get("finetune") == _task_meta(task))
-
-
-def weights_digest(policy_dir: str | Path) -> str:
-    """The base checkpoint's weights by content: a base replaced in place is another base."""
-    return hashlib.sha256((Path(policy_dir) / checkpoint.WEIGHTS).read_bytes()).hexdigest()
 
 
 def _task_meta(task: FineTuneTask) -> dict[str, Any]:

@@ -15,8 +15,8 @@ import optuna
 import torch
 
 from policies import checkpoint
-from policies.checkpoint import load_actor
-from policies.finetune import FineTuneTask, fine_tune, weights_digest
+from policies.checkpoint import load_actor, weights_digest
+from policies.finetune import FineTuneTask, fine_tune
 from policies.networks import GaussianMLPPolicy, PolicySnapshot, RunningNorm
 from policies.trpo import TRPO, LocalSampler, TRPOConfig
 from roach_design.core.design import Design, read_toml

@@ -50,7 +50,7 @@ def confirm_settings(spec: StudySpec, params: dict[str, Any]) -> dict[str, Any]:
     """All a confirmation of ``params`` depends on besides its design: a record made under other
     settings (another seed, episode count, budget, task or base policy, after ``--replace-spec``
     or a retrained base) is not this spec's confirmation, and pairing it with one would mix them."""
-    from policies.finetune import weights_digest  # lazy: torch only where the confirmation trains
+    from policies.checkpoint import weights_digest  # lazy: torch only where the confirmation trains
 
     conditions = spec.conditions(spec.design(params))
     task = spec.confirm_finetune_task()
@@ -132,8 +132,8 @@ def run_confirmation(study: optuna.Study, spec: StudySpec, run_dir: Path, sampli
     chosen = candidates(study, spec)
     if not any(t.user_attrs.get("baseline") for t in chosen):
         raise ValueError("the baseline trial has not completed; run the study first")
-    done = {}
-    for h, c in study.user_attrs.get(CONFIRM_ATTR, {}).items():
+    done, kept = {}, study.user_attrs.get(CONFIRM_ATTR, {})
+    for h, c in kept.items():
         # records from before settings were kept have none, and stay; stale ones go, with their rows
         try:
             same = c.get("settings") is None or c["settings"] == confirm_settings(spec, c["params"])
@@ -143,7 +143,7 @@ def run_confirmation(study: optuna.Study, spec: StudySpec, run_dir: Path, sampli
             done[h] = c
         else:
             (run_dir / "results" / "confirmations" / f"part-{h}.parquet").unlink(missing_ok=True)
-    if len(done) < len(study.user_attrs.get(CONFIRM_ATTR, {})):
+    if len(done) < len(kept):
         study.set_user_attr(CONFIRM_ATTR, done)
     for t in chosen:
         h = t.user_attrs["design_hash"]

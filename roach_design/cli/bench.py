@@ -30,7 +30,7 @@ from roach_design.bench import (
     load_panel,
     pool_draws,
 )
-from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS, finetune_max_kl_option
+from roach_design.cli.common import BATCH, EPISODES, SEED, TRIALS, WORKERS, finetune_max_kl_option, given
 from roach_design.core import checks
 from roach_design.core.errors import OptionError
 from roach_design.core.limits import MAX_BATCH_ACTIONS, MAX_EPISODES, MAX_ITERATIONS, MAX_SEED, SAMPLING_WORKERS
@@ -150,13 +150,9 @@ def bench_finetune_cmd(ctx, panel, policy_dir, episodes, seed, finetune_seed, ma
     policy_field = "--policy"
     if spec_path is not None:
         spec = load_spec(spec_path)
-
-        def given(name: str) -> bool:
-            return ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT
-
-        task = replace(spec.finetune_task(), **({"seed": finetune_seed} if given("finetune_seed") else {}),
-                       **({"max_kl": max_kl} if given("max_kl") else {}))
-        if not given("policy_dir"):  # the trials' base policy, named by the spec's field if it is broken
+        task = replace(spec.finetune_task(), **({"seed": finetune_seed} if given(ctx, "finetune_seed") else {}),
+                       **({"max_kl": max_kl} if given(ctx, "max_kl") else {}))
+        if not given(ctx, "policy_dir"):  # the trials' base policy, named by the spec's field if it is broken
             policy_dir, policy_field = str(spec.base_policy_dir), "study.base_policy"
     check(policy_dir, policy_field)
     res = bench_finetune(panel, policy_dir, episodes, seed, workers, task, spec=spec_path)

@@ -65,6 +65,17 @@ PIXELS = click.IntRange(16, 4096)
 MAX_KL = Finite(0.0, 1.0, low_open=True)  # TRPO's trust region (mean KL per update)
 
 
+def given(ctx: click.Context, name: str) -> bool:
+    """Whether the user gave parameter ``name`` (not its default): where a file's value or a
+    resumed run's would otherwise stand, only a given option may override or contradict it."""
+    return ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT
+
+
+def option_name(ctx: click.Context, name: str) -> str:
+    """The option a parameter is spelt as on the command line (batch_actions: --batch)."""
+    return next(p.opts[0] for p in ctx.command.params if p.name == name)
+
+
 def check_writable_dir(option: str, path: str | Path) -> Path:
     """Raise an ``OptionError`` now if the folder could not be made or written later.
 

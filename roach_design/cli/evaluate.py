@@ -15,6 +15,7 @@ from roach_design.cli.common import (
     Finite,
     actor_options,
     design_option,
+    given,
     load_actor,
     load_design,
     obstacle_option,
@@ -93,18 +94,17 @@ def _refuse_group_options(ctx: click.Context) -> None:
     """Options before a sub-command belong to the group, which click would drop: the sub-command
     would run on its defaults, so stop and say where they go."""
     sub = ctx.command.get_command(ctx, ctx.invoked_subcommand)
-    given = [p.opts[0] for p in ctx.command.params
-             if ctx.get_parameter_source(p.name) is not click.core.ParameterSource.DEFAULT]
-    if not given:
+    before = [p.opts[0] for p in ctx.command.params if given(ctx, p.name)]
+    if not before:
         return
     theirs = {o for p in sub.params for o in getattr(p, "opts", ())}
-    movable, foreign = [o for o in given if o in theirs], [o for o in given if o not in theirs]
+    movable, foreign = [o for o in before if o in theirs], [o for o in before if o not in theirs]
     advice = []
     if movable:
         advice.append(f"put {', '.join(movable)} after it (roach-design evaluate {sub.name} {' '.join(movable)} ...)")
     if foreign:
         advice.append(f"'{sub.name}' has no {', '.join(foreign)}")
-    raise click.UsageError(f"{', '.join(given)} given before '{sub.name}', which reads only the options after it: "
+    raise click.UsageError(f"{', '.join(before)} given before '{sub.name}', which reads only the options after it: "
                            + "; ".join(advice))
 
 

@@ -25,7 +25,9 @@ from roach_design.cli.common import (
     check_writable_dir,
     design_option,
     finetune_max_kl_option,
+    given,
     load_design,
+    option_name,
 )
 from roach_design.core.errors import OptionError
 from roach_design.core.limits import SAMPLING_WORKERS
@@ -82,10 +84,9 @@ def train_base_cmd(ctx, curriculum, out_dir, seed, workers, batch_actions, init_
     check_writable_dir("--out", out_dir)
     if init_dir is not None:
         check(init_dir, "--init")
-    if (Path(out_dir) / "checkpoint.json").exists():
-        check(out_dir, "--out")  # resuming: the checkpoint there must load
-        _check_resume(ctx, out_dir, {"seed": seed, "batch_actions": batch_actions, "init_log_std": init_log_std,
-                                     "max_kl": max_kl})
+    if (Path(out_dir) / META).exists():  # resuming: the checkpoint there must load, and keeps its settings
+        _check_resume(ctx, check(out_dir, "--out")["trpo"], {"seed": seed, "batch_actions": batch_actions,
+                                                             "init_log_std": init_log_std, "max_kl": max_kl})
 
     def show(row: dict) -> None:
         if "mean_return" not in row:
@@ -105,16 +106,14 @@ def train_base_cmd(ctx, curriculum, out_dir, seed, workers, batch_actions, init_
     click.echo(f"checkpoint: {out_dir}")
 
 
-def _check_resume(ctx: click.Context, out_dir: str, given: dict[str, object]) -> None:
-    """A resumed run keeps its own settings: an option given that differs from them would be
-    dropped without a word, so it is refused (the same value is fine: a resume command may repeat)."""
-    trained = read_meta(out_dir, "--out")["trpo"]
-    for key, value in given.items():  # --init and --start-at may repeat the command that was killed
-        explicit = ctx.get_parameter_source(key) is not click.core.ParameterSource.DEFAULT
-        if explicit and key in trained and trained[key] != value:
-            option = "--" + {"batch_actions": "batch"}.get(key, key).replace("_", "-")
-            raise OptionError(option, value, f"this run's own {trained[key]!r} (a resumed run keeps its "
-                                             "settings), or a new --out")
+def _check_resume(ctx: click.Context, trained: dict[str, object], values: dict[str, object]) -> None:
+    """A resumed run keeps its own settings (``trained``, its checkpoint's): an option given that
+    differs from them would be dropped without a word, so it is refused (the same value is fine:
+    a resume command may repeat; so may --init and --start-at, the command that was killed)."""
+    for key, value in values.items():
+        if given(ctx, key) and key in trained and trained[key] != value:
+            raise OptionError(option_name(ctx, key), value, f"this run's own {trained[key]!r} (a resumed run "
+                                                            "keeps its settings), or a new --out")
 
 
 @train.command("select")
@@ -165,9 +164,9 @@ def train_finetune_cmd(ctx, policy_dir, design_path, iterations, batch_actions, 
     conditions = [design]
     if spec_path is not None:
         for name in ("iterations", "batch_actions", "scenario", "horizon_s", "seed", "max_kl"):
-            if ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT:
-                raise OptionError("--spec", spec_path, f"no {name} option beside it (the spec's trials set their "
-                                                       "task; give one or the other)")
+            if given(ctx, name):
+                raise OptionError("--spec", spec_path, f"no {option_name(ctx, name)} beside it (the spec's trials "
+                                                       "set their task; give one or the other)")
         spec = load_spec(spec_path)
         task, conditions = spec.finetune_task(), spec.conditions(design)
         design = conditions[0]  # a trial's design.toml is its first condition already
